@@ -1,0 +1,167 @@
+"""The ``pilotsim`` command line: each command parses its options, calls one library function and
+turns library errors into one-line messages (exit 1) or usage errors (exit 2)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import click
+from pydantic import ValidationError
+
+from pilotsim import __version__
+from pilotsim.errors import PilotsimError, describe_validation_error
+
+
+def _errors(fn):
+    """Library errors become one-line messages, never tracebacks."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except PilotsimError as exc:
+            raise click.ClickException(str(exc)) from None
+        except ValidationError as exc:
+            raise click.ClickException(describe_validation_error(exc)) from None
+
+    return wrapper
+
+
+def parse_value(text: str) -> Any:
+    """A KEY=VALUE value: JSON where it parses (3, 0.5, [1,2], true), a comma list of those, else text."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        pass
+    if "," in text:
+        return [parse_value(p.strip()) for p in text.split(",")]
+    return text
+
+
+def parse_pairs(pairs: tuple[str, ...], option: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise click.UsageError(f"{option} expects KEY=VALUE, got {pair!r}")
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def load_toml(path: str | None) -> dict[str, Any]:
+    if path is None:
+        return {}
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise PilotsimError(f"{path}: cannot read config ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PilotsimError(f"{path}: not valid TOML ({exc})") from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="pilotsim")
+def cli() -> None:
+    """Forcing functions, closed-loop simulation and identification of pilot models."""
+
+
+@cli.command()
+@click.option("--target", "target", metavar="NAME", help="Target forcing function (default: multisine).")
+@click.option("--target-param", multiple=True, metavar="KEY=VALUE", help="Target parameter; repeatable.")
+@click.option("--disturbance", metavar="NAME", help="Disturbance forcing function (default: multisine, Table 2).")
+@click.option("--disturbance-param", multiple=True, metavar="KEY=VALUE", help="Disturbance parameter; repeatable.")
+@click.option("--model", metavar="NAME", help="Pilot model preset (default: pool2011).")
+@click.option("--param", multiple=True, metavar="KEY=VALUE", help="Pilot parameter, e.g. K_pv=1.3; repeatable.")
+@click.option("--controlled-element", metavar="EXPR", help="H_c(s), e.g. '4/s^2' (default) or '1/s'.")
+@click.option("--stick-gain", type=float, help="K_du (default 0.2865).")
+@click.option("--remnant-ratio", type=float, help="var(n)/var(u) over the window (default 0.2; 0: none).")
+@click.option("--seed", type=int, help="Seed of the remnant noise (default 0).")
+@click.option("--duration", type=float, help="Run length, s (default 90).")
+@click.option("--measurement-window", type=float, help="Final part used for identification, s (default 81.92).")
+@click.option("--fs", type=float, help="Sample rate, Hz (default 100).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .csv or .npz.")
+@_errors
+def simulate(target, target_param, disturbance, disturbance_param, model, param, controlled_element,
+             stick_gain, remnant_ratio, seed, duration, measurement_window, fs, config_file, output) -> None:
+    """Simulate the closed loop and write the run in the exchange format."""
+    from pilotsim.io import write_record
+    from pilotsim.simulate import simulate_config
+
+    cfg = load_toml(config_file)
+    for key, name, params in (("target", target, target_param), ("disturbance", disturbance, disturbance_param)):
+        spec = dict(cfg.get(key) or {})
+        if name is not None:
+            spec = {"name": name, "params": {}}
+        if params:
+            spec.setdefault("name", "multisine")
+            spec["params"] = {**spec.get("params", {}), **parse_pairs(params, f"--{key}-param")}
+        if spec:
+            cfg[key] = spec
+    if param:
+        cfg["params"] = {**cfg.get("params", {}), **parse_pairs(param, "--param")}
+    for key, value in (("model", model), ("controlled_element", controlled_element), ("stick_gain", stick_gain),
+                       ("remnant_ratio", remnant_ratio), ("seed", seed), ("duration", duration),
+                       ("measurement_window", measurement_window), ("fs", fs)):
+        if value is not None:
+            cfg[key] = value
+    record = simulate_config(cfg)
+    path = write_record(record, output)
+    m = record.metadata
+    click.echo(f"wrote {path}: {record.n} samples at {record.fs:g} Hz, target {m['target']['name']}, "
+               f"model {m['model']}, remnant K_n = {m['remnant_gain']:.4g} (var(n)/var(u) = {m['remnant_ratio']:g})")
+
+
+@cli.command()
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@_errors
+def plugins(as_json: bool) -> None:
+    """List the installed plugins with the distribution and version each comes from."""
+    from pilotsim.plugins import plugin_listing
+
+    listing = plugin_listing()
+    if as_json:
+        click.echo(json.dumps(listing, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for group, rows in listing["plugins"].items():
+        table = Table(title=f"{group}", title_justify="left")
+        for col in ("name", "distribution", "version", "target"):
+            table.add_column(col)
+        for row in rows:
+            table.add_row(row["name"], row["distribution"], row["version"], row["target"])
+        console.print(table)
+    for p in listing["problems"]:
+        console.print(f"[red]failed to load plugin {p['name']!r}[/red] from {p['distribution']} ({p['group']}): {p['reason']}")
+
+
+def _not_yet(name: str, issue: str):
+    @cli.command(name=name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+                 help=f"Not implemented yet ({issue}).")
+    def cmd() -> None:
+        raise click.ClickException(f"'pilotsim {name}' is not implemented yet ({issue})")
+
+    return cmd
+
+
+_not_yet("identify", "maximum-likelihood identification is planned, issue 3")
+_not_yet("sweep", "Monte-Carlo sweeps are planned, issue 4")
+_not_yet("report", "reports are planned, issue 4")
+_not_yet("diagnose", "model diagnosis is planned, issue 5")
+
+
+def main() -> None:
+    cli(prog_name="pilotsim")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,237 @@
+"""Pilot models: sums of channels with named, bounded parameters, evaluated fast and vectorized.
+
+A channel maps one input signal (``e``, ``x``, ...) to a contribution to ``u``:
+
+    sign * K * (1 + T_L s) / (1 + T_I s) * e^{-tau s} * H_sensor(s) * H_nm(s)
+
+with ``H_nm = omega_nm^2 / (s^2 + 2 zeta_nm omega_nm s + omega_nm^2)`` shared by all channels and
+exact (not Pade) delays. Parameter vectors ``theta`` are arrays whose last axis follows
+``model.names``; any leading axes (a GA population, say) are carried through.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import numpy as np
+
+from pilotsim.errors import PilotsimError
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str
+    value: float  # true/nominal value
+    lower: float
+    upper: float
+    unit: str = "-"
+    description: str = ""
+
+
+def h_scc(s: np.ndarray) -> np.ndarray:
+    """Semicircular canals (Pool et al. 2011, Eq. 2; gain absorbed in K_pm)."""
+    return (1 + 0.11 * s) / ((1 + 5.9 * s) * (1 + 0.005 * s))
+
+
+def motion_sensor(s: np.ndarray) -> np.ndarray:
+    """Attitude x -> perceived angular acceleration through the canals: s^2 H_scc(s)."""
+    return s**2 * h_scc(s)
+
+
+SENSORS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"scc": motion_sensor}
+
+
+@dataclass(frozen=True)
+class Channel:
+    input: str  # signal name: "e", "x", ...
+    gain: str
+    delay: str
+    sign: float = 1.0
+    lead: str | None = None
+    lag: str | None = None
+    sensor: str | None = None  # key of SENSORS: fixed dynamics
+
+    def param_names(self) -> list[str]:
+        return [n for n in (self.gain, self.lead, self.lag, self.delay) if n]
+
+
+@dataclass(frozen=True)
+class PilotModel:
+    name: str
+    description: str
+    parameters: tuple[Parameter, ...]
+    channels: tuple[Channel, ...]
+    nm: tuple[str, str] = ("omega_nm", "zeta_nm")
+    index: Mapping[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "index", {p.name: i for i, p in enumerate(self.parameters)})
+        needed = {n for ch in self.channels for n in ch.param_names()} | set(self.nm)
+        missing = needed - set(self.index)
+        if missing:
+            raise ValueError(f"model {self.name}: channels use undeclared parameters {sorted(missing)}")
+
+    # -- parameters ---------------------------------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return [p.name for p in self.parameters]
+
+    @property
+    def inputs(self) -> list[str]:
+        return sorted({ch.input for ch in self.channels})
+
+    @property
+    def nominal(self) -> np.ndarray:
+        return np.array([p.value for p in self.parameters])
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([p.lower for p in self.parameters])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([p.upper for p in self.parameters])
+
+    def vector(self, values: Mapping[str, float] | None = None, check_bounds: bool = True) -> np.ndarray:
+        """A parameter vector: the nominal values, overridden by ``values`` (names checked)."""
+        theta = self.nominal.copy()
+        for k, v in (values or {}).items():
+            if k not in self.index:
+                raise PilotsimError(f"model {self.name!r} has no parameter {k!r} (it has {', '.join(self.names)})")
+            p = self.parameters[self.index[k]]
+            v = float(v)
+            if not np.isfinite(v):
+                raise PilotsimError(f"parameter {k}={v} is not finite")
+            if check_bounds and not (p.lower <= v <= p.upper):
+                raise PilotsimError(f"parameter {k}={v:g} outside its bounds [{p.lower:g}, {p.upper:g}]")
+            theta[self.index[k]] = v
+        return theta
+
+    def as_dict(self, theta: np.ndarray) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, np.asarray(theta))}
+
+    # -- frequency responses ------------------------------------------------------------------
+    def _nm(self, s: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        w = theta[..., self.index[self.nm[0]], None]
+        z = theta[..., self.index[self.nm[1]], None]
+        den = s**2 + 2 * z * w * s + w**2
+        return w**2 / den, w, den
+
+    def response(self, omega: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
+        """H_input(j omega) for each input signal; arrays of shape theta.shape[:-1] + omega.shape."""
+        s = 1j * np.asarray(omega, float)
+        theta = np.asarray(theta, float)
+        hnm, _, _ = self._nm(s, theta)
+        out: dict[str, np.ndarray] = {}
+        for ch in self.channels:
+            h = self._channel(ch, s, theta) * hnm
+            out[ch.input] = out[ch.input] + h if ch.input in out else h
+        return out
+
+    def _channel(self, ch: Channel, s: np.ndarray, theta: np.ndarray, skip: str | None = None) -> np.ndarray:
+        """The channel without H_nm; ``skip`` leaves out the factor of one parameter (for derivatives)."""
+
+        def par(n: str) -> np.ndarray:
+            return theta[..., self.index[n], None]
+
+        h = ch.sign * (par(ch.gain) if skip != ch.gain else 1.0) * np.exp(-par(ch.delay) * s)
+        if ch.lead and skip != ch.lead:
+            h = h * (1 + par(ch.lead) * s)
+        if ch.lag and skip != ch.lag:
+            h = h / (1 + par(ch.lag) * s)
+        if ch.sensor:
+            h = h * SENSORS[ch.sensor](s)
+        return h
+
+    def jacobian(self, omega: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
+        """d H_input / d theta: arrays of shape theta.shape[:-1] + (n_params,) + omega.shape (analytic)."""
+        s = 1j * np.asarray(omega, float)
+        theta = np.asarray(theta, float)
+        hnm, w, den = self._nm(s, theta)
+        dnm_dw = hnm * (2 / w - (2 * theta[..., self.index[self.nm[1]], None] * s + 2 * w) / den)
+        dnm_dz = hnm * (-2 * w * s / den)
+        shape = theta.shape[:-1] + (len(self.parameters),) + s.shape
+        out: dict[str, np.ndarray] = {}
+        for ch in self.channels:
+            jac = out.setdefault(ch.input, np.zeros(shape, complex))
+            full = self._channel(ch, s, theta)
+
+            def par(n: str) -> np.ndarray:
+                return theta[..., self.index[n], None]
+
+            jac[..., self.index[ch.gain], :] += self._channel(ch, s, theta, skip=ch.gain) * hnm
+            if ch.lead:
+                jac[..., self.index[ch.lead], :] += self._channel(ch, s, theta, skip=ch.lead) * s * hnm
+            if ch.lag:
+                jac[..., self.index[ch.lag], :] += -full * s / (1 + par(ch.lag) * s) * hnm
+            jac[..., self.index[ch.delay], :] += -s * full * hnm
+            jac[..., self.index[self.nm[0]], :] += full * dnm_dw
+            jac[..., self.index[self.nm[1]], :] += full * dnm_dz
+        return out
+
+    # -- time responses -----------------------------------------------------------------------
+    def output(self, signals: Mapping[str, np.ndarray], fs: float, theta: np.ndarray) -> np.ndarray:
+        """The model's u for given input traces (zero before the first sample), by FFT convolution."""
+        missing = [k for k in self.inputs if k not in signals]
+        if missing:
+            raise PilotsimError(f"model {self.name!r} needs signal(s) {', '.join(missing)}")
+        n = len(next(iter(signals.values())))
+        nfft = fft_length(n)
+        omega = rfft_omega(nfft, fs)
+        resp = self.response(omega, theta)
+        total = sum(resp[k] * np.fft.rfft(np.asarray(signals[k], float), nfft) for k in self.inputs)
+        return np.fft.irfft(total, nfft)[..., :n]
+
+
+def fft_length(n: int) -> int:
+    """FFT length for a linear (non-circular) convolution of n samples with a decaying response."""
+    from scipy.fft import next_fast_len
+
+    return next_fast_len(2 * n, real=True)
+
+
+def rfft_omega(nfft: int, fs: float) -> np.ndarray:
+    """Angular frequencies (rad/s) of the rfft bins."""
+    return 2 * np.pi * np.fft.rfftfreq(nfft, 1.0 / fs)
+
+
+# -- presets ----------------------------------------------------------------------------------
+def _p(name, value, lower, upper, unit, description):
+    return Parameter(name, value, lower, upper, unit, description)
+
+
+K_PV = _p("K_pv", 1.2, 0.0, 5.0, "-", "visual gain")
+T_L = _p("T_L", 0.6, 0.0, 10.0, "s", "visual lead time constant")
+T_I = _p("T_I", 0.5, 0.0, 10.0, "s", "visual lag time constant")
+K_PM = _p("K_pm", 4.0, 0.0, 10.0, "-", "motion gain")
+TAU_V = _p("tau_v", 0.25, 0.0, 1.0, "s", "visual time delay")
+TAU_M = _p("tau_m", 0.2, 0.0, 1.0, "s", "motion time delay")
+OMEGA_NM = _p("omega_nm", 11.5, 5.0, 20.0, "rad/s", "neuromuscular natural frequency")
+ZETA_NM = _p("zeta_nm", 0.3, 0.0, 1.0, "-", "neuromuscular damping ratio")
+# Visual-only models are used with controlled elements of any gain: a wider gain range.
+K_PV_WIDE = _p("K_pv", 1.2, 0.0, 50.0, "-", "visual gain")
+
+VISUAL = Channel("e", "K_pv", "tau_v", lead="T_L")
+MOTION = Channel("x", "K_pm", "tau_m", sign=-1.0, sensor="scc")
+
+PRESETS: dict[str, PilotModel] = {
+    "pool2011": PilotModel(
+        "pool2011", "Pool et al. 2011: visual K_pv(1+T_L s)e^{-tau_v s} and motion s^2 H_scc K_pm e^{-tau_m s}, "
+        "shared H_nm", (K_PV, T_L, K_PM, TAU_V, TAU_M, OMEGA_NM, ZETA_NM), (VISUAL, MOTION)),
+    "visual-gain": PilotModel(
+        "visual-gain", "K_pv e^{-tau_v s} H_nm", (K_PV_WIDE, TAU_V, OMEGA_NM, ZETA_NM),
+        (Channel("e", "K_pv", "tau_v"),)),
+    "visual-lead": PilotModel(
+        "visual-lead", "K_pv (1 + T_L s) e^{-tau_v s} H_nm", (K_PV_WIDE, T_L, TAU_V, OMEGA_NM, ZETA_NM), (VISUAL,)),
+    "visual-leadlag": PilotModel(
+        "visual-leadlag", "K_pv (1 + T_L s)/(1 + T_I s) e^{-tau_v s} H_nm",
+        (K_PV_WIDE, T_L, T_I, TAU_V, OMEGA_NM, ZETA_NM), (Channel("e", "K_pv", "tau_v", lead="T_L", lag="T_I"),)),
+}
+
+
+def get_model(name: str) -> PilotModel:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise PilotsimError(f"unknown model {name!r} (available: {', '.join(PRESETS)})") from None

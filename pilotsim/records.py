@@ -1,0 +1,168 @@
+"""Validated records that cross module boundaries: run configurations and data records.
+
+Every record refuses unknown keys (``extra="forbid"``). Arrays are float64 numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, model_validator
+
+SIGNALS = ("t", "ft", "fd", "e", "x", "u")
+MIN_SAMPLES = 16
+
+
+def _to_array(v: Any) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim != 1:
+        raise ValueError(f"expected a 1-D array, got shape {a.shape}")
+    return a
+
+
+Array = Annotated[np.ndarray, BeforeValidator(_to_array), PlainSerializer(lambda a: a.tolist(), return_type=list)]
+
+
+class DataRecord(BaseModel):
+    """One run of a tracking task: time and signals on a uniform grid, plus metadata.
+
+    ``x`` is derived from ``ft - e`` and ``e`` from ``ft - x`` where one is missing. ``extra`` holds
+    columns beyond the six pilotsim knows (kept, unused). ``metadata['measurement_window']`` (s) is the
+    final part of the record used for identification.
+    """
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+    t: Array
+    ft: Array | None = None
+    fd: Array | None = None
+    e: Array | None = None
+    x: Array | None = None
+    u: Array | None = None
+    extra: dict[str, Array] = Field(default_factory=dict)
+    metadata: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _check(self) -> "DataRecord":
+        n = self.t.size
+        if n < MIN_SAMPLES:
+            raise ValueError(f"too few samples ({n}; at least {MIN_SAMPLES})")
+        if self.x is None and self.ft is not None and self.e is not None:
+            self.x = self.ft - self.e
+        if self.e is None and self.ft is not None and self.x is not None:
+            self.e = self.ft - self.x
+        for name in SIGNALS + tuple(self.extra):
+            a = getattr(self, name, None) if name in SIGNALS else self.extra[name]
+            if a is None:
+                continue
+            if a.size != n:
+                raise ValueError(f"column {name!r} has {a.size} samples, t has {n}")
+            if not np.all(np.isfinite(a)):
+                bad = int(np.flatnonzero(~np.isfinite(a))[0])
+                raise ValueError(f"column {name!r} has a NaN or infinite value (row {bad + 1})")
+        dt = np.diff(self.t)
+        if np.any(dt <= 0):
+            raise ValueError(f"time is not increasing (row {int(np.flatnonzero(dt <= 0)[0]) + 2})")
+        step = (self.t[-1] - self.t[0]) / (n - 1)
+        # Times as printed in files carry rounding: allow 1 % of a step of jitter about a uniform grid.
+        jitter = np.max(np.abs(self.t - (self.t[0] + step * np.arange(n))))
+        if jitter > 0.01 * step:
+            raise ValueError(f"time is not uniformly sampled (steps from {dt.min():g} to {dt.max():g} s)")
+        mw = self.metadata.get("measurement_window")
+        if mw is not None:
+            try:
+                mw = float(mw)
+            except (TypeError, ValueError):
+                raise ValueError(f"measurement_window {mw!r} is not a number") from None
+            if not (0 < mw <= self.duration + 0.5 / self.fs):
+                raise ValueError(f"measurement_window {mw:g} s outside the record's {self.duration:g} s")
+            self.metadata["measurement_window"] = mw
+        return self
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def fs(self) -> float:
+        return (self.n - 1) / float(self.t[-1] - self.t[0])
+
+    @property
+    def duration(self) -> float:
+        """Length of the record in seconds (n samples of 1/fs)."""
+        return self.n / self.fs
+
+    def signal(self, name: str) -> np.ndarray:
+        from pilotsim.errors import PilotsimError
+
+        a = getattr(self, name, None) if name in SIGNALS else self.extra.get(name)
+        if a is None:
+            raise PilotsimError(f"data have no signal {name!r}")
+        return a
+
+    def has(self, name: str) -> bool:
+        return (getattr(self, name, None) if name in SIGNALS else self.extra.get(name)) is not None
+
+    def columns(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self, k) for k in SIGNALS if getattr(self, k) is not None}
+        out.update(self.extra)
+        return out
+
+    def window_samples(self, window: float | None = None) -> int:
+        """How many final samples form the measurement window (default: metadata, else the whole record)."""
+        from pilotsim.errors import PilotsimError
+
+        w = window if window is not None else self.metadata.get("measurement_window")
+        if w is None:
+            return self.n
+        if not (w > 0) or not math.isfinite(w):
+            raise PilotsimError(f"window {w!r} must be a positive number of seconds")
+        k = int(round(float(w) * self.fs))
+        if k > self.n:
+            raise PilotsimError(f"window {w:g} s is longer than the record ({self.duration:g} s)")
+        if k < MIN_SAMPLES:
+            raise PilotsimError(f"window {w:g} s holds fewer than {MIN_SAMPLES} samples")
+        return k
+
+
+class ForcingSpec(BaseModel):
+    """A forcing function by plugin name, with its parameters (validated by the plugin)."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class RunConfig(BaseModel):
+    """Everything a closed-loop simulation needs; defaults are the paper's (Pool et al. 2011)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    target: ForcingSpec = Field(default_factory=lambda: ForcingSpec(name="multisine", params={"table": "target"}))
+    disturbance: ForcingSpec = Field(
+        default_factory=lambda: ForcingSpec(name="multisine", params={"table": "disturbance"}))
+    model: str = "pool2011"
+    params: dict[str, float] = Field(default_factory=dict)
+    controlled_element: str = "4/s^2"
+    stick_gain: float = 0.2865
+    remnant_ratio: float = Field(0.2, ge=0.0, lt=1.0, description="var(n)/var(u) over the window; 0: none")
+    remnant_time_constant: float = Field(0.06, gt=0.0, description="T_n of K_n/(1 + T_n s)^4, s")
+    seed: int = Field(0, ge=0)
+    duration: float = Field(90.0, gt=0.0, le=36000.0)
+    measurement_window: float = Field(81.92, gt=0.0)
+    fs: float = Field(100.0, gt=0.0, le=100000.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> "RunConfig":
+        if self.disturbance.name == "multisine" and "table" not in self.disturbance.params:
+            self.disturbance.params["table"] = "disturbance"  # a multisine disturbance means Table 2's
+        if self.measurement_window > self.duration + 1e-9:
+            raise ValueError(f"measurement_window {self.measurement_window:g} s is longer than the "
+                             f"duration {self.duration:g} s")
+        if self.stick_gain == 0 or not math.isfinite(self.stick_gain):
+            raise ValueError("stick_gain must be a finite, non-zero number")
+        if round(self.duration * self.fs) < MIN_SAMPLES:
+            raise ValueError(f"duration x fs gives fewer than {MIN_SAMPLES} samples")
+        return self

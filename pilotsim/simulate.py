@@ -1,0 +1,186 @@
+"""The closed loop of Pool et al. 2011 (Fig. 1), for any pilot model and controlled element.
+
+    e = ft - x,   u = H_e e + H_x x + H_ft ft + n,   x = H_c (K_du u + fd)
+
+The loop is linear and time-invariant, so it is solved exactly in the frequency domain: with
+G = H_x - H_e (feedback of x) and F = H_e + H_ft (feedthrough of ft), D = 1 - K_du H_c G and
+
+    u = (F ft + G H_c fd + n) / D,    x = H_c (K_du u + fd).
+
+Signals are zero before t = 0 and zero-padded to at least twice their length, so the products are
+linear (not circular) convolutions; delays are exact phase factors. The remnant is white noise
+through K_n / (1 + T_n s)^4, K_n solved in closed form so that var(n)/var(u) over the measurement
+window equals the requested ratio (u is linear in K_n).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pilotsim.errors import PilotsimError
+from pilotsim.forcing import ForcingContext, create
+from pilotsim.models import PilotModel, fft_length, get_model, rfft_omega
+from pilotsim.plant import ControlledElement, parse_controlled_element
+from pilotsim.records import DataRecord, RunConfig
+
+REMNANT_ORDER = 4
+# The impulse response of n -> u beyond half the FFT buffer is either a slow causal tail (a loop too
+# lightly damped for the record) or the anti-causal image of an unstable pole; a stable loop leaves
+# only band-limiting leakage there (about 3e-5 of the peak for the paper's loop).
+_TAIL_TOLERANCE = 1e-3
+
+
+@dataclass
+class LoopResult:
+    """Time traces of one closed-loop run (radians) and the remnant gain that was used."""
+
+    t: np.ndarray
+    ft: np.ndarray
+    fd: np.ndarray
+    e: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    n: np.ndarray
+    remnant_gain: float
+
+
+def _closed_loop(model: PilotModel, theta: np.ndarray, ce: ControlledElement, stick_gain: float,
+                 omega: np.ndarray) -> tuple[np.ndarray, ...]:
+    """F, G, R = 1/H_c and D' = R - K_du G: with R in place of H_c no bin is infinite (H_c may hold
+    integrators), so u = (R F ft + G fd + R n)/D' and x = (K_du F ft + fd + K_du n)/D' are finite at DC."""
+    resp = model.response(omega, theta)
+    zero = np.zeros(omega.shape, complex)
+    unknown = set(resp) - {"e", "x", "ft"}
+    if unknown:
+        raise PilotsimError(f"the closed loop has no signal(s) {sorted(unknown)} to feed the model")
+    h_e, h_x, h_ft = resp.get("e", zero), resp.get("x", zero), resp.get("ft", zero)
+    g = h_x - h_e
+    f = h_e + h_ft
+    r = ce.inverse_response(omega)
+    return f, g, r, r - stick_gain * g
+
+
+def simulate_loop(model: PilotModel, theta: np.ndarray, ce: ControlledElement, stick_gain: float,
+                  ft: np.ndarray, fd: np.ndarray, fs: float, noise: np.ndarray | None,
+                  remnant_ratio: float, window_samples: int, remnant_time_constant: float = 0.06,
+                  ft_spectrum=None) -> LoopResult:
+    """Simulate the loop for given forcing traces and unit white noise; see the module docstring.
+
+    ``ft_spectrum(omega)``, where given, is the target's analytic Fourier transform; it is used in place
+    of the FFT of the sampled ``ft`` so that steps and ramp corners between samples act at their
+    exact times (a sampled step otherwise acts half a sample early, on average).
+    """
+    n = ft.size
+    nfft = fft_length(n)
+    omega = rfft_omega(nfft, fs)
+    f, g, r, d = _closed_loop(model, theta, ce, stick_gain, omega)
+
+    impulse = np.fft.irfft(r / d - 1.0, nfft)  # n -> u without its direct part
+    tail = np.max(np.abs(impulse[nfft // 2:]))
+    if not np.isfinite(tail) or tail > _TAIL_TOLERANCE * max(np.max(np.abs(impulse)), 1e-300):
+        raise PilotsimError("the closed loop is unstable (or too lightly damped for a record this long) "
+                            "with these pilot parameters and this controlled element")
+
+    FT = np.fft.rfft(ft, nfft) if ft_spectrum is None else ft_spectrum(omega) * fs
+    FD = np.fft.rfft(fd, nfft)
+    u_det = np.fft.irfft((r * f * FT + g * FD) / d, nfft)[:n]
+    x_det = np.fft.irfft((stick_gain * f * FT + FD) / d, nfft)[:n]
+    gain = 0.0
+    n_sig = np.zeros(n)
+    u, x = u_det, x_det
+    if remnant_ratio > 0:
+        if noise is None:
+            raise PilotsimError("a remnant ratio > 0 needs a noise sequence")
+        s = 1j * omega
+        N1 = np.fft.rfft(noise, nfft) / (1 + remnant_time_constant * s) ** REMNANT_ORDER
+        n1 = np.fft.irfft(N1, nfft)[:n]
+        u_n1 = np.fft.irfft(r * N1 / d, nfft)[:n]
+        x_n1 = np.fft.irfft(stick_gain * N1 / d, nfft)[:n]
+        gain = _remnant_gain(u_det[-window_samples:], u_n1[-window_samples:], n1[-window_samples:], remnant_ratio)
+        n_sig = gain * n1
+        u = u_det + gain * u_n1
+        x = x_det + gain * x_n1
+    t = np.arange(n) / fs
+    return LoopResult(t, ft, fd, ft - x, x, u, n_sig, gain)
+
+
+def _remnant_gain(ud: np.ndarray, un1: np.ndarray, n1: np.ndarray, r: float) -> float:
+    """K with var(K n1) = r var(ud + K un1): the positive root of a quadratic."""
+    vd, vu, vn = np.var(ud), np.var(un1), np.var(n1)
+    c = np.mean((ud - ud.mean()) * (un1 - un1.mean()))
+    a = vn - r * vu
+    if a <= 0:
+        raise PilotsimError(f"remnant ratio {r:g} cannot be reached in this loop")
+    b, cc = -2 * r * c, -r * vd
+    return float((-b + math.sqrt(b * b - 4 * a * cc)) / (2 * a))
+
+
+def analytic_spectrum(ff, ctx: ForcingContext):
+    """The forcing function's analytic Fourier transform as a function of omega, if it has one."""
+    probe = ff.fourier(np.array([1.0]), ctx)
+    if probe is None:
+        return None
+    return lambda omega: np.asarray(ff.fourier(omega, ctx), complex)
+
+
+def forcing_context(config: RunConfig, ce: ControlledElement) -> ForcingContext:
+    n = int(round(config.duration * config.fs))
+    return ForcingContext(duration=n / config.fs, measurement_window=config.measurement_window,
+                          fs=config.fs, controlled_element=ce)
+
+
+def simulate(config: RunConfig) -> DataRecord:
+    """Run one closed-loop simulation; the record carries its provenance as metadata."""
+    ce = parse_controlled_element(config.controlled_element)
+    model = get_model(config.model)
+    theta = model.vector(config.params)
+    ctx = forcing_context(config, ce)
+    n = int(round(config.duration * config.fs))
+    t = np.arange(n) / config.fs
+    target = create(config.target.name, config.target.params)
+    disturbance = create(config.disturbance.name, config.disturbance.params)
+    ft = np.asarray(target.signal(t, ctx), float)
+    fd = np.asarray(disturbance.signal(t, ctx), float)
+    for name, sig in (("target", ft), ("disturbance", fd)):
+        if sig.shape != t.shape or not np.all(np.isfinite(sig)):
+            raise PilotsimError(f"{name} forcing function {getattr(type(target if name == 'target' else disturbance), 'name', '?')!r} "
+                                "returned a signal of the wrong shape or with non-finite values")
+    noise = np.random.default_rng(config.seed).standard_normal(n)
+    nw = int(round(config.measurement_window * config.fs))
+    res = simulate_loop(model, theta, ce, config.stick_gain, ft, fd, config.fs, noise,
+                        config.remnant_ratio, nw, config.remnant_time_constant,
+                        ft_spectrum=analytic_spectrum(target, ctx))
+    meta = {
+        "units": "rad",
+        "measurement_window": nw / config.fs,
+        "controlled_element": config.controlled_element,
+        "stick_gain": config.stick_gain,
+        "model": model.name,
+        "parameters": model.as_dict(theta),
+        "target": {"name": config.target.name, "params": target.params.model_dump(mode="json")},
+        "disturbance": {"name": config.disturbance.name, "params": disturbance.params.model_dump(mode="json")},
+        "seed": config.seed,
+        "remnant_ratio": config.remnant_ratio,
+        "remnant_gain": res.remnant_gain,
+        "remnant_time_constant": config.remnant_time_constant,
+        "fs": config.fs,
+        "generator": "pilotsim simulate",
+    }
+    return DataRecord(t=res.t, ft=res.ft, fd=res.fd, e=res.e, x=res.x, u=res.u, extra={"n": res.n}, metadata=meta)
+
+
+def simulate_config(config: RunConfig | dict) -> DataRecord:
+    """:func:`simulate` from a RunConfig or a plain dict (validated, errors in one line)."""
+    if not isinstance(config, RunConfig):
+        from pydantic import ValidationError
+
+        from pilotsim.errors import describe_validation_error
+
+        try:
+            config = RunConfig(**config)
+        except ValidationError as exc:
+            raise PilotsimError(describe_validation_error(exc, "run configuration")) from None
+    return simulate(config)
