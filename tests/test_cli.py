@@ -1,0 +1,114 @@
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pilotsim.cli import cli
+from pilotsim.io import read_record
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def test_help_lists_every_command(runner):
+    result = runner.invoke(cli, ["--help"])
+    assert result.exit_code == 0, result.output
+    for cmd in ("simulate", "identify", "sweep", "report", "diagnose", "plugins"):
+        assert cmd in result.output
+
+
+def test_simulate_ramp_writes_exchange_format_with_provenance(runner, tmp_path):
+    out = tmp_path / "run.csv"
+    result = runner.invoke(cli, ["simulate", "--target", "ramp", "--target-param", "rate=3", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    r = read_record(out)
+    m = r.metadata
+    assert m["measurement_window"] == 81.92 and m["controlled_element"] == "4/s^2" and m["stick_gain"] == 0.2865
+    assert m["model"] == "pool2011" and m["parameters"]["K_pv"] == 1.2 and m["seed"] == 0
+    assert m["target"] == {"name": "ramp", "params": {"amplitude": 5.0, "rate": 3.0, "starts": None}}
+    assert m["disturbance"]["name"] == "multisine" and m["remnant_ratio"] == 0.2
+    assert r.n == 9000
+
+
+def test_table2_signals_in_the_file_have_the_listed_lines(runner, tmp_path):
+    """Fourier analysis of ft and fd in the window recovers Table 2 frequencies, amplitudes, phases."""
+    from pilotsim.forcing.builtin import TABLE2_DISTURBANCE, TABLE2_TARGET
+
+    out = tmp_path / "ms.csv"
+    assert runner.invoke(cli, ["simulate", "-o", str(out)]).exit_code == 0
+    r = read_record(out)
+    nw, t0 = 8192, 90 - 81.92
+    for sig, rows, var, through in ((r.ft, TABLE2_TARGET, 0.375, False), (r.fd, TABLE2_DISTURBANCE, 1.5, True)):
+        spec = np.fft.rfft(np.rad2deg(sig[-nw:])) / (nw / 2)
+        bins = np.array([row[0] for row in rows])
+        other = np.setdiff1d(np.arange(1, nw // 2), bins)
+        assert np.abs(spec[other]).max() < 1e-7  # no power off the listed frequencies
+        amp = np.abs(spec[bins])
+        omega = 2 * math.pi * bins / 81.92
+        phase0 = np.angle(spec[bins] / -1j) - omega * t0  # sin phase at t = 0 of the run
+        np.testing.assert_allclose(np.angle(np.exp(1j * (phase0 - [row[2] for row in rows]))), 0, atol=1e-8)
+        listed = np.array([row[1] for row in rows])
+        np.testing.assert_allclose(amp / listed, (amp / listed)[0], rtol=1e-7)  # one scale factor
+        gain = 4 / omega**2 if through else 1.0
+        assert np.sum((amp * gain) ** 2) / 2 == pytest.approx(var, rel=1e-7)
+
+
+def test_config_file_and_overrides(runner, tmp_path):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('duration = 30.0\nmeasurement_window = 20.0\nseed = 5\n'
+                   '[target]\nname = "ramp"\nparams = { rate = 10.0 }\n')
+    out = tmp_path / "r.npz"
+    result = runner.invoke(cli, ["simulate", "--config", str(cfg), "--seed", "6", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    m = read_record(out).metadata
+    assert m["seed"] == 6 and m["target"]["params"]["rate"] == 10.0 and m["measurement_window"] == 20.0
+
+
+def test_plugins_json(runner):
+    result = runner.invoke(cli, ["plugins", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    names = {p["name"]: p for p in data["plugins"]["pilotsim.forcing_functions"]}
+    assert names["ramp"]["distribution"] == "pilotsim" and names["multiramp"]["distribution"] == "pilotsim-multiramp"
+
+
+def test_simulate_with_third_party_target(runner, tmp_path):
+    out = tmp_path / "mr.csv"
+    result = runner.invoke(cli, ["simulate", "--target", "multiramp", "--target-param", "seed=2", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert read_record(out).metadata["target"]["name"] == "multiramp"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--target", "nope"], "unknown forcing function 'nope'"),
+    (["--target", "ramp", "--target-param", "rate=-1"], "rate: Input should be greater than 0"),
+    (["--target", "ramp", "--target-param", "speed=3"], "speed: unknown parameter"),
+    (["--target-param", "rate"], "expects KEY=VALUE"),
+    (["--model", "nope"], "unknown model 'nope'"),
+    (["--param", "K_pv=9"], "outside its bounds"),
+    (["--param", "T_I=1"], "has no parameter 'T_I'"),
+    (["--controlled-element", "s^2/s"], "improper"),
+    (["--controlled-element", "os.system(1)"], "unsupported"),
+    (["--measurement-window", "100"], "longer than the duration"),
+    (["--remnant-ratio", "2"], "remnant_ratio"),
+    (["--fs", "0"], "fs"),
+    (["--config", "/nonexistent.toml"], "cannot read config"),
+])
+def test_bad_input_one_line_no_file(runner, tmp_path, args, message):
+    out = tmp_path / "out.csv"
+    result = runner.invoke(cli, ["simulate", *args, "-o", str(out)])
+    assert result.exit_code in (1, 2), result.output
+    assert message in result.output, result.output
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
+    assert "Traceback" not in result.output and len(errors) == 1 and message in errors[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("cmd", ["sweep", "report", "diagnose"])
+def test_unbuilt_commands_say_so(runner, cmd):
+    result = runner.invoke(cli, [cmd])
+    assert result.exit_code == 1 and "not implemented yet" in result.output

@@ -1,0 +1,178 @@
+import math
+
+import numpy as np
+import pytest
+
+from pilotsim.errors import PilotsimError
+from pilotsim.forcing import ForcingContext, create, discover, registry
+from pilotsim.forcing.builtin import TABLE2_DISTURBANCE, TABLE2_TARGET
+from pilotsim.plant import parse_controlled_element
+
+CTX = ForcingContext()
+BASE = 2 * math.pi / 81.92
+
+
+def test_builtins_come_through_entry_points():
+    plugins, problems = discover()
+    for name in ("multisine", "ramp", "step", "zero"):
+        assert plugins[name].distribution == "pilotsim", name
+    assert not [p for p in problems if p.distribution == "pilotsim"]
+
+
+@pytest.mark.parametrize("table, rows", [("target", TABLE2_TARGET), ("disturbance", TABLE2_DISTURBANCE)])
+def test_table2_frequencies_are_the_listed_ones(table, rows):
+    omega, amp, phase = create("multisine", {"table": table}).components(CTX)
+    listed = {"target": [0.460, 0.997, 2.071, 3.145, 4.065, 5.599, 7.900, 10.661, 14.880, 17.564],
+              "disturbance": [0.383, 0.844, 1.764, 2.838, 3.912, 5.446, 7.747, 10.508, 13.116, 17.334]}[table]
+    np.testing.assert_allclose(omega, BASE * np.array([r[0] for r in rows]), rtol=1e-15)
+    np.testing.assert_allclose(omega, listed, atol=0.0005 + 1e-12)  # the paper rounds to 3 decimals
+    np.testing.assert_array_equal(phase, [r[2] for r in rows])
+    ratio = np.rad2deg(amp) / np.array([r[1] for r in rows])
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-14)  # one common factor: the variance rule
+
+
+def test_variance_rules():
+    ft = create("multisine", {"table": "target"})
+    omega, amp, _ = ft.components(CTX)
+    assert np.sum(np.rad2deg(amp) ** 2) / 2 == pytest.approx(0.375, rel=1e-12)
+    # the listed target amplitudes have variance 1.50 deg^2: the rule halves them
+    assert np.rad2deg(amp[0]) == pytest.approx(1.353 * math.sqrt(0.375 / (np.sum(np.array(TABLE2_TARGET)[:, 1] ** 2) / 2)))
+    fd = create("multisine", {"table": "disturbance"})
+    omega, amp, _ = fd.components(CTX)
+    through = np.abs(CTX.controlled_element.response(omega)) * np.rad2deg(amp)
+    assert np.sum(through**2) / 2 == pytest.approx(1.5, rel=1e-12)
+    # the listed disturbance amplitudes already give about 1.51 deg^2 through 4/s^2 (PAPER.md)
+    listed = np.array(TABLE2_DISTURBANCE)[:, 1] * 4 / omega**2
+    assert np.sum(listed**2) / 2 == pytest.approx(1.51, abs=0.01)
+
+
+def test_signal_variance_over_window_matches_rule():
+    t = CTX.window_start + np.arange(8192) / 100
+    x = np.rad2deg(create("multisine", {}).signal(t, CTX))
+    assert np.var(x) == pytest.approx(0.375, rel=1e-9)  # periodic in the window: exact up to round-off
+
+
+def test_custom_table_and_its_errors():
+    ms = create("multisine", {"table": "custom", "bins": [3, 7], "amplitudes": [1.0, 2.0], "phases": [0, 1]})
+    omega, amp, phase = ms.components(CTX)
+    np.testing.assert_allclose(omega, BASE * np.array([3, 7]))
+    np.testing.assert_allclose(np.rad2deg(amp), [1, 2])  # custom tables are not scaled by default
+    scaled = create("multisine", {"table": "custom", "frequencies": [1.0], "amplitudes": [1.0],
+                                  "variance": 2.0, "scale": "signal"})
+    assert np.rad2deg(scaled.components(CTX)[1][0]) == pytest.approx(2.0)
+    with pytest.raises(PilotsimError, match="exactly one of bins or frequencies"):
+        create("multisine", {"table": "custom", "amplitudes": [1.0]})
+    with pytest.raises(PilotsimError, match="equal length"):
+        create("multisine", {"table": "custom", "bins": [1, 2], "amplitudes": [1.0]})
+    with pytest.raises(PilotsimError, match="unknown parameter"):
+        create("multisine", {"tabel": "target"})
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0, 3.0, 10.0, math.inf])
+def test_ramp_shape_and_window(rate):
+    ramp = create("ramp", {"rate": rate})
+    t = np.arange(9000) / 100
+    r = np.rad2deg(ramp.signal(t, CTX))
+    assert r.max() == pytest.approx(5.0) and r.min() == pytest.approx(-5.0)
+    assert np.all(r[t < CTX.window_start] == 0) and r[-1] == 0
+    if math.isfinite(rate):
+        slopes = np.abs(np.diff(r)) * 100
+        assert slopes.max() == pytest.approx(rate, rel=1e-9)
+
+
+@pytest.mark.parametrize("name, params", [("ramp", {"rate": 3.0}), ("ramp", {"rate": 0.5}), ("step", {}),
+                                          ("zero", {})])
+def test_analytic_fourier_transform_matches_numerical(name, params):
+    """The analytic F(j omega) against a fine-grid numerical Fourier integral of the signal."""
+    ff = create(name, params)
+    h = 1e-4
+    t = np.arange(0, 90, h) + h / 2  # midpoint rule
+    x = ff.signal(t, CTX)
+    omega = np.array([0.0, 0.3, 1.0, 4.0, 17.0])
+    numeric = np.array([np.sum(x * np.exp(-1j * w * t)) * h for w in omega])
+    analytic = ff.fourier(omega, CTX)
+    # midpoint rule error: O(h) at the steps' jumps, here < 1e-4 * amplitude; relative to the signal size
+    np.testing.assert_allclose(analytic, numeric, atol=2e-5 * max(1.0, np.abs(numeric).max()), err_msg=name)
+
+
+def test_step_is_an_infinite_ramp():
+    t = np.arange(9000) / 100
+    np.testing.assert_array_equal(create("step", {}).signal(t, CTX), create("ramp", {"rate": "inf"}).signal(t, CTX))
+
+
+def test_ramp_errors():
+    with pytest.raises(PilotsimError, match="do not fit in the measurement window"):
+        create("ramp", {"rate": 0.1}).signal(np.arange(10.0), CTX)
+    with pytest.raises(PilotsimError, match="four increasing"):
+        create("ramp", {"starts": [10, 20]})
+    with pytest.raises(PilotsimError, match="overlap"):
+        create("ramp", {"rate": 0.5, "starts": [20, 25, 50, 70]}).signal(np.arange(10.0), CTX)
+    with pytest.raises(PilotsimError, match="greater than 0"):
+        create("ramp", {"rate": -1})
+    with pytest.raises(PilotsimError, match="unknown forcing function"):
+        create("nope", {})
+
+
+def test_disturbance_scaling_follows_the_controlled_element():
+    ctx = ForcingContext(controlled_element=parse_controlled_element("1/s"))
+    omega, amp, _ = create("multisine", {"table": "disturbance"}).components(ctx)
+    assert np.sum((np.rad2deg(amp) / omega) ** 2) / 2 == pytest.approx(1.5)
+
+
+# -- plugin loading -----------------------------------------------------------------------------
+class _FakeEP:
+    def __init__(self, name, value, loader, dist="fake-dist"):
+        self.name, self.value, self._loader = name, value, loader
+        self.dist = type("D", (), {"metadata": {"Name": dist}, "version": "9.9"})()
+
+    def load(self):
+        return self._loader()
+
+
+def _boom():
+    raise ImportError("No module named 'missing_dependency'")
+
+
+def test_broken_and_clashing_plugins_are_reported_by_name(monkeypatch):
+    real = registry._entry_points(registry.GROUP)
+    from pilotsim.forcing.builtin import Ramp, Zero
+
+    fakes = [_FakeEP("broken", "broken_mod:X", _boom),
+             _FakeEP("twice", "a:Zero", lambda: Zero, dist="dist-a"),
+             _FakeEP("twice", "b:Ramp", lambda: Ramp, dist="dist-b"),
+             _FakeEP("notaclass", "c:f", lambda: (lambda: None))]
+    monkeypatch.setattr(registry, "_entry_points", lambda group: real + fakes)
+    registry.discover.cache_clear()
+    try:
+        plugins, problems = registry.discover()
+        reasons = {p.name: p.reason for p in problems}
+        assert "No module named 'missing_dependency'" in reasons["broken"]
+        assert "name clash" in reasons["twice"] and "dist-a" in reasons["twice"] and "dist-b" in reasons["twice"]
+        assert "not a class" in reasons["notaclass"]
+        assert "twice" not in plugins and "broken" not in plugins
+        # the rest keeps working
+        assert create("ramp", {"rate": 3}).params.rate == 3
+        with pytest.raises(PilotsimError, match="unusable: name clash"):
+            create("twice", {})
+    finally:
+        registry.discover.cache_clear()
+
+
+def test_third_party_plugin_package_is_used_like_a_builtin():
+    plugins, _ = discover()
+    if "multiramp" not in plugins:
+        pytest.fail("the example plugin is not installed: pip install -e plugins/pilotsim-multiramp")
+    info = plugins["multiramp"]
+    assert info.distribution == "pilotsim-multiramp"
+    mr = create("multiramp", {"seed": 3, "rate": 5.0})
+    t = np.arange(9000) / 100
+    x = mr.signal(t, CTX)
+    assert np.all(x[t < CTX.window_start] == 0) and x[-1] == 0 and np.abs(x).max() > 0
+    assert np.max(np.abs(np.diff(np.rad2deg(x)))) * 100 == pytest.approx(5.0, rel=1e-6)
+    # its analytic transform agrees with the numerical one too
+    h = 1e-3
+    tt = np.arange(0, 90, h) + h / 2
+    xx = mr.signal(tt, CTX)
+    omega = np.array([0.0, 0.5, 3.0])
+    numeric = np.array([np.sum(xx * np.exp(-1j * w * tt)) * h for w in omega])
+    np.testing.assert_allclose(mr.fourier(omega, CTX), numeric, atol=1e-5 * np.abs(numeric).max())

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from pilotsim.errors import PilotsimError
+from pilotsim.models import PRESETS, get_model, h_scc
+
+OMEGA = np.logspace(-1, np.log10(30), 40)
+
+
+def test_pool2011_table1():
+    m = get_model("pool2011")
+    assert m.names == ["K_pv", "T_L", "K_pm", "tau_v", "tau_m", "omega_nm", "zeta_nm"]
+    np.testing.assert_array_equal(m.nominal, [1.2, 0.6, 4.0, 0.25, 0.2, 11.5, 0.3])
+    np.testing.assert_array_equal(m.lower, [0, 0, 0, 0, 0, 5, 0])
+    np.testing.assert_array_equal(m.upper, [5, 10, 10, 1, 1, 20, 1])
+
+
+def test_pool2011_response_is_the_paper_formula():
+    m = get_model("pool2011")
+    th = m.as_dict(m.nominal)
+    s = 1j * OMEGA
+    hnm = th["omega_nm"] ** 2 / (s**2 + 2 * th["zeta_nm"] * th["omega_nm"] * s + th["omega_nm"] ** 2)
+    hpv = th["K_pv"] * (1 + th["T_L"] * s) * np.exp(-th["tau_v"] * s) * hnm
+    hpm = s**2 * h_scc(s) * th["K_pm"] * np.exp(-th["tau_m"] * s) * hnm
+    r = m.response(OMEGA, m.nominal)
+    np.testing.assert_allclose(r["e"], hpv, rtol=1e-13)
+    np.testing.assert_allclose(r["x"], -hpm, rtol=1e-13)  # u = H_pv e - H_pm x
+
+
+@pytest.mark.parametrize("name", list(PRESETS))
+def test_jacobian_matches_central_differences(name):
+    m = get_model(name)
+    th = m.nominal
+    jac = m.jacobian(OMEGA, th)
+    for i, pname in enumerate(m.names):
+        h = 1e-6 * max(1.0, abs(th[i]))
+        up, dn = th.copy(), th.copy()
+        up[i] += h
+        dn[i] -= h
+        for k in m.inputs:
+            fd = (m.response(OMEGA, up)[k] - m.response(OMEGA, dn)[k]) / (2 * h)
+            # central differences are accurate to ~h^2 * H''' plus round-off ~1e-16/h: 1e-6 relative is ample
+            np.testing.assert_allclose(jac[k][i], fd, rtol=1e-6, atol=1e-8, err_msg=f"{name} d/d{pname} ({k})")
+
+
+def test_population_is_vectorized():
+    m = get_model("pool2011")
+    pop = np.stack([m.nominal, m.nominal * 1.1, m.nominal * 0.9])
+    r = m.response(OMEGA, pop)["e"]
+    assert r.shape == (3, OMEGA.size)
+    np.testing.assert_allclose(r[1], m.response(OMEGA, pop[1])["e"])
+    assert m.jacobian(OMEGA, pop)["x"].shape == (3, 7, OMEGA.size)
+
+
+def test_output_is_convolution_with_the_response():
+    m = get_model("visual-lead")
+    fs, n = 100.0, 4096
+    t = np.arange(n) / fs
+    e = np.sin(2 * np.pi * 20 / (n / fs) * t)  # periodic in the record: steady state after the transient
+    u = m.output({"e": e}, fs, m.nominal)
+    h = m.response(np.array([2 * np.pi * 20 / (n / fs)]), m.nominal)["e"][0]
+    expect = np.abs(h) * np.sin(2 * np.pi * 20 / (n / fs) * t + np.angle(h))
+    # after 10 s the neuromuscular transient (decay 1/(zeta*omega) = 0.3 s) has died out; what remains
+    # is band-limiting leakage of the record's ends (measured ~1e-6, ~3e-5 in the last second)
+    np.testing.assert_allclose(u[1000:-100], expect[1000:-100], atol=1e-5 * np.abs(h))
+
+
+def test_vector_checks_names_and_bounds():
+    m = get_model("pool2011")
+    with pytest.raises(PilotsimError, match="no parameter 'T_I'"):
+        m.vector({"T_I": 1})
+    with pytest.raises(PilotsimError, match="outside its bounds"):
+        m.vector({"tau_v": 2})
+    with pytest.raises(PilotsimError, match="unknown model"):
+        get_model("nope")
