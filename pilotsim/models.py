@@ -29,6 +29,37 @@ class Parameter:
     description: str = ""
 
 
+def _phasor(phase: np.ndarray) -> np.ndarray:
+    out = np.empty(np.shape(phase), complex)
+    out.real = np.cos(phase)
+    out.imag = -np.sin(phase)
+    return out
+
+
+_BLOCK = 64
+
+
+def delay_response(tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """e^{-j omega tau} for tau of shape (..., 1) and a 1-D omega.
+
+    On a uniform grid starting at 0 (FFT bins) it is the outer product of e^{-j tau d B i} and
+    e^{-j tau d k}, k < B: about 1/30 of the trigonometric evaluations, with one extra rounding.
+    """
+    tau = np.asarray(tau, float)
+    omega = np.asarray(omega, float)
+    m = omega.size
+    if omega.ndim == 1 and m > 4 * _BLOCK and omega[0] == 0.0:
+        d = omega[1]
+        nb = -(-m // _BLOCK)
+        if (abs(omega[-1] - d * (m - 1)) <= 1e-9 * abs(omega[-1])
+                and abs(omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(omega[m // 2])):
+            fine = _phasor(tau * (d * np.arange(_BLOCK)))
+            coarse = _phasor(tau * (d * _BLOCK * np.arange(nb)))
+            out = coarse[..., :, None] * fine[..., None, :]
+            return out.reshape(out.shape[:-2] + (nb * _BLOCK,))[..., :m]
+    return _phasor(tau * omega)
+
+
 def h_scc(s: np.ndarray) -> np.ndarray:
     """Semicircular canals (Pool et al. 2011, Eq. 2; gain absorbed in K_pm)."""
     return (1 + 0.11 * s) / ((1 + 5.9 * s) * (1 + 0.005 * s))
@@ -40,6 +71,19 @@ def motion_sensor(s: np.ndarray) -> np.ndarray:
 
 
 SENSORS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"scc": motion_sensor}
+_SENSOR_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def sensor_response(name: str, s: np.ndarray) -> np.ndarray:
+    """SENSORS[name](s), remembered for the last few frequency grids (they do not depend on theta)."""
+    key = (name, s.shape, hash(s.tobytes()))
+    hit = _SENSOR_CACHE.get(key)
+    if hit is None:
+        if len(_SENSOR_CACHE) > 16:
+            _SENSOR_CACHE.clear()
+        hit = _SENSOR_CACHE[key] = SENSORS[name](s)
+        hit.setflags(write=False)
+    return hit
 
 
 @dataclass(frozen=True)
@@ -113,10 +157,18 @@ class PilotModel:
 
     # -- frequency responses ------------------------------------------------------------------
     def _nm(self, s: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """H_nm, omega_nm and the denominator s^2 + 2 zeta omega s + omega^2 (real arithmetic: s = j omega)."""
         w = theta[..., self.index[self.nm[0]], None]
         z = theta[..., self.index[self.nm[1]], None]
-        den = s**2 + 2 * z * w * s + w**2
-        return w**2 / den, w, den
+        om = s.imag
+        den = np.empty(np.broadcast_shapes(w.shape, om.shape), complex)
+        den.real = w * w - om * om
+        den.imag = 2 * z * w * om
+        mag2 = den.real**2 + den.imag**2
+        h = np.empty_like(den)
+        h.real = w * w * den.real / mag2
+        h.imag = -w * w * den.imag / mag2
+        return h, w, den
 
     def response(self, omega: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
         """H_input(j omega) for each input signal; arrays of shape theta.shape[:-1] + omega.shape."""
@@ -135,13 +187,14 @@ class PilotModel:
         def par(n: str) -> np.ndarray:
             return theta[..., self.index[n], None]
 
-        h = ch.sign * (par(ch.gain) if skip != ch.gain else 1.0) * np.exp(-par(ch.delay) * s)
+        h = delay_response(par(ch.delay), s.imag)
+        h *= ch.sign * (par(ch.gain) if skip != ch.gain else 1.0)
         if ch.lead and skip != ch.lead:
             h = h * (1 + par(ch.lead) * s)
         if ch.lag and skip != ch.lag:
             h = h / (1 + par(ch.lag) * s)
         if ch.sensor:
-            h = h * SENSORS[ch.sensor](s)
+            h = h * sensor_response(ch.sensor, s)
         return h
 
     def jacobian(self, omega: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
@@ -149,25 +202,34 @@ class PilotModel:
         s = 1j * np.asarray(omega, float)
         theta = np.asarray(theta, float)
         hnm, w, den = self._nm(s, theta)
-        dnm_dw = hnm * (2 / w - (2 * theta[..., self.index[self.nm[1]], None] * s + 2 * w) / den)
-        dnm_dz = hnm * (-2 * w * s / den)
+        z = theta[..., self.index[self.nm[1]], None]
+        dlog_w = 2 / w - (2 * z * s + 2 * w) / den  # d log H_nm / d omega_nm
+        dlog_z = -2 * w * s / den  # d log H_nm / d zeta_nm
         shape = theta.shape[:-1] + (len(self.parameters),) + s.shape
         out: dict[str, np.ndarray] = {}
+
+        def par(n: str) -> np.ndarray:
+            return theta[..., self.index[n], None]
+
         for ch in self.channels:
             jac = out.setdefault(ch.input, np.zeros(shape, complex))
-            full = self._channel(ch, s, theta)
-
-            def par(n: str) -> np.ndarray:
-                return theta[..., self.index[n], None]
-
-            jac[..., self.index[ch.gain], :] += self._channel(ch, s, theta, skip=ch.gain) * hnm
-            if ch.lead:
-                jac[..., self.index[ch.lead], :] += self._channel(ch, s, theta, skip=ch.lead) * s * hnm
+            # core: everything but the gain and the lead, H_nm included
+            core = delay_response(par(ch.delay), s.imag) * (ch.sign * hnm)
             if ch.lag:
-                jac[..., self.index[ch.lag], :] += -full * s / (1 + par(ch.lag) * s) * hnm
-            jac[..., self.index[ch.delay], :] += -s * full * hnm
-            jac[..., self.index[self.nm[0]], :] += full * dnm_dw
-            jac[..., self.index[self.nm[1]], :] += full * dnm_dz
+                core = core / (1 + par(ch.lag) * s)
+            if ch.sensor:
+                core = core * sensor_response(ch.sensor, s)
+            lead = (1 + par(ch.lead) * s) if ch.lead else 1.0
+            d_gain = core * lead
+            full = par(ch.gain) * d_gain
+            jac[..., self.index[ch.gain], :] += d_gain
+            if ch.lead:
+                jac[..., self.index[ch.lead], :] += par(ch.gain) * s * core
+            if ch.lag:
+                jac[..., self.index[ch.lag], :] += -full * s / (1 + par(ch.lag) * s)
+            jac[..., self.index[ch.delay], :] += -s * full
+            jac[..., self.index[self.nm[0]], :] += full * dlog_w
+            jac[..., self.index[self.nm[1]], :] += full * dlog_z
         return out
 
     # -- time responses -----------------------------------------------------------------------
@@ -188,7 +250,8 @@ def fft_length(n: int) -> int:
     """FFT length for a linear (non-circular) convolution of n samples with a decaying response."""
     from scipy.fft import next_fast_len
 
-    return next_fast_len(2 * n, real=True)
+    k = next_fast_len(-(-2 * n // 8), real=True)  # a multiple of 8, so problems can be decimated
+    return 8 * k
 
 
 def rfft_omega(nfft: int, fs: float) -> np.ndarray:

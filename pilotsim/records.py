@@ -166,3 +166,32 @@ class RunConfig(BaseModel):
         if round(self.duration * self.fs) < MIN_SAMPLES:
             raise ValueError(f"duration x fs gives fewer than {MIN_SAMPLES} samples")
         return self
+
+
+class FitResult(BaseModel):
+    """One identification.
+
+    - ``cost``: mean squared output error over the window, J = (1/N) sum (u - u_hat)^2
+    - ``vaf``: variance accounted for, 100 (1 - var(u - u_hat) / var(u)) %
+    - ``std_errors``: Cramer-Rao bound, sqrt(diag(s^2 (J_theta^T J_theta)^{-1})), s^2 = N J / (N - p)
+    - ``bic``: N log(J) + p log(N)
+    - ``n_evaluations``: model evaluations (one per predicted trace; a Jacobian counts p)
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: str
+    estimator: str
+    estimates: dict[str, float]
+    std_errors: dict[str, float]
+    cost: float
+    vaf: float
+    bic: float
+    n_samples: int
+    fs: float
+    window: float
+    initial: str
+    converged: bool
+    n_evaluations: int
+    seconds: float
+    within_bounds: bool = True

@@ -1,0 +1,63 @@
+"""Maximum-likelihood (output-error) identification of pilot-model parameters.
+
+``identify(record, model)`` fits with the default ``fast`` estimator; ``estimator="paper"`` runs
+the protocol of Pool et al. 2011 (genetic algorithm, then Gauss-Newton). See ``problem`` for the
+cost and the handling of initial conditions.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from pilotsim.errors import PilotsimError
+from pilotsim.identify.problem import Problem
+from pilotsim.models import PilotModel, get_model
+from pilotsim.records import DataRecord, FitResult
+
+ESTIMATORS = ("fast", "paper")
+
+
+def identify(record: DataRecord, model: PilotModel | str = "pool2011", estimator: str = "fast",
+             window: float | None = None, seed: int = 0, initial: str = "auto") -> FitResult:
+    """Fit ``model`` to ``record`` over its measurement window; returns a validated FitResult."""
+    if isinstance(model, str):
+        model = get_model(model)
+    if estimator not in ESTIMATORS:
+        raise PilotsimError(f"unknown estimator {estimator!r} (use {' or '.join(ESTIMATORS)})")
+    problem = Problem(record, model, window, initial)
+    t0 = time.perf_counter()
+    if estimator == "fast":
+        from pilotsim.identify.fast import fit_fast
+
+        theta, converged = fit_fast(problem, seed)
+    else:
+        from pilotsim.identify.genetic import fit_paper
+
+        theta, converged = fit_paper(problem, seed)
+    seconds = time.perf_counter() - t0
+    return result_for(problem, theta, estimator, converged, seconds)
+
+
+def result_for(problem: Problem, theta: np.ndarray, estimator: str, converged: bool, seconds: float) -> FitResult:
+    model = problem.model
+    se, _ = problem.standard_errors(theta)
+    cost = float(problem.cost(theta))
+    return FitResult(
+        model=model.name, estimator=estimator, estimates=model.as_dict(theta),
+        std_errors={n: float(v) for n, v in zip(model.names, se)}, cost=cost, vaf=problem.vaf(theta),
+        bic=problem.bic(cost, len(model.names)), n_samples=problem.nw, fs=problem.fs, window=problem.window,
+        initial=problem.initial, converged=converged, n_evaluations=problem.n_evaluations, seconds=seconds,
+        within_bounds=bool(np.all((theta >= model.lower) & (theta <= model.upper))))
+
+
+def evaluate(record: DataRecord, fit: FitResult, window: float | None = None, initial: str = "auto") -> dict:
+    """The fitted model on another record, without refitting: its VAF and cost there."""
+    model = get_model(fit.model)
+    problem = Problem(record, model, window, initial)
+    theta = model.vector(fit.estimates, check_bounds=False)
+    return {"vaf": problem.vaf(theta), "cost": float(problem.cost(theta)), "n_samples": problem.nw}
+
+
+__all__ = ["ESTIMATORS", "Problem", "evaluate", "identify"]

@@ -1,0 +1,115 @@
+"""The default estimator: separable screening, then bounded Gauss-Newton (trust-region) refinement.
+
+1. Screening by variable projection (no point of it is the model's nominal one, so simulated
+   data whose truth is the nominal point give the search no head start). Gains, and gain x lead products, enter u_hat linearly: for
+   fixed delays, lags and neuromuscular parameters the best gains are a linear least-squares
+   solution. A scrambled Sobol set of those nonlinear parameters (plus the model's nominal point)
+   is ranked by the cost with its best gains, so the search is over 4 dimensions (pool2011), not 7.
+2. Refinement: the best few screened points, mapped back to the model's parameters and put inside
+   the bounds, each get a local solve of ``scipy.optimize.least_squares`` (trust-region
+   reflective, bounded) with the analytic Jacobian from the frequency-response derivatives.
+3. Steps 1 and 2 run on the problem decimated 4 times (the signals low-passed, so the cost keeps
+   all of its structure below 78 rad/s at 100 Hz); the lowest coarse optimum is then solved to
+   convergence on the full problem, whose cost is the one reported.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.stats import qmc
+
+from pilotsim.identify.problem import Problem
+
+N_SCREEN = 64  # Sobol points of the nonlinear parameters
+N_REFINE = 6  # screened points given a local solve on the coarse problem
+SHORT_NFEV = 12  # iterations of that solve; the best is then solved to convergence on the full problem
+DECIMATE = 4  # screening and first solves at fs/4 (25 Hz for 100 Hz data: Nyquist 78 rad/s)
+
+
+def _basis_layout(model):
+    """(channel, coefficient parameter names) and the indices of the nonlinear parameters."""
+    linear = set()
+    layout = []
+    for ch in model.channels:
+        names = [ch.gain] + ([ch.lead] if ch.lead else [])
+        linear.update(names)
+        layout.append((ch, names))
+    nonlinear = [i for i, n in enumerate(model.names) if n not in linear]
+    return layout, nonlinear
+
+
+def _basis(problem: Problem, theta: np.ndarray, layout) -> np.ndarray:
+    """The window responses of each linear coefficient's basis function: shape (P, N, q)."""
+    model = problem.model
+    s = 1j * problem.omega
+    base_theta = theta.copy()
+    for ch, names in layout:
+        base_theta[..., model.index[ch.gain]] = 1.0
+        if ch.lead:
+            base_theta[..., model.index[ch.lead]] = 0.0
+    hnm, _, _ = model._nm(s, base_theta)
+    spectra = []
+    for ch, names in layout:
+        b = model._channel(ch, s, base_theta) * hnm * problem.spectra[ch.input]
+        spectra.append(b)
+        if ch.lead:
+            spectra.append(b * s)
+    stacked = np.stack(spectra, axis=-2)  # (P, q, m)
+    problem._count(theta.shape[0] * stacked.shape[-2])
+    return np.swapaxes(problem._to_time(stacked), -1, -2)
+
+
+def _coefficients_to_theta(model, theta, coef, layout) -> np.ndarray:
+    out = theta.copy()
+    j = 0
+    for ch, names in layout:
+        k = coef[j] * ch.sign
+        out[model.index[ch.gain]] = k
+        j += 1
+        if ch.lead:
+            out[model.index[ch.lead]] = coef[j] * ch.sign / k if k != 0 else 0.0
+            j += 1
+    return out
+
+
+def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[float, np.ndarray]]:
+    """(variable-projection cost, full theta inside the bounds) for each screened point, best first."""
+    model = problem.model
+    layout, nonlinear = _basis_layout(model)
+    lo, hi = model.lower, model.upper
+    sobol = qmc.Sobol(len(nonlinear), scramble=True, seed=np.random.default_rng(seed))
+    pts = qmc.scale(sobol.random(n_points), lo[nonlinear], hi[nonlinear])
+    thetas = np.tile(model.nominal, (n_points, 1))  # nominal values only fill the linear slots
+    thetas[:, nonlinear] = pts
+    found = []
+    for i in range(0, thetas.shape[0], 8):
+        block = thetas[i:i + 8]
+        A = _basis(problem, block, layout)
+        for th, a in zip(block, A):
+            coef, *_ = np.linalg.lstsq(a, problem.u, rcond=None)
+            r = problem.u - a @ coef
+            full = np.clip(_coefficients_to_theta(model, th, coef, layout), lo, hi)
+            found.append((float(r @ r) / problem.nw, full))
+    found.sort(key=lambda item: item[0])
+    return found
+
+
+def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
+    model = problem.model
+    lo, hi = model.lower, model.upper
+    # least_squares needs strictly feasible starts
+    span = hi - lo
+    x0 = np.clip(theta0, lo + 1e-6 * span, hi - 1e-6 * span)
+    return least_squares(problem.residuals, x0, jac=lambda th: -problem.jacobian(th), bounds=(lo, hi),
+                         method="trf", x_scale="jac", ftol=1e-10, xtol=1e-9, gtol=1e-10, max_nfev=max_nfev)
+
+
+def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
+    """Best theta and whether its local solve converged."""
+    coarse = problem.decimated(DECIMATE)
+    candidates = screen(coarse, seed)
+    short = [refine(coarse, theta0, max_nfev=SHORT_NFEV) for _, theta0 in candidates[:N_REFINE]]
+    start = min(short, key=lambda r: r.cost)
+    res = refine(problem, start.x)
+    return res.x, bool(res.status > 0)

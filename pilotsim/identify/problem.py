@@ -1,0 +1,142 @@
+"""The output-error identification problem: a model's u for the measured inputs against the measured u.
+
+Inputs (``e`` for visual channels, ``x`` for motion channels) are taken over the whole record; the
+part before the measurement window is run-in for the model's response and only the window enters
+the cost. Initial conditions:
+
+- ``zero``: the inputs are zero before the record starts (exact for pilotsim's simulations, which
+  start at rest); the FFTs are zero-padded so convolutions are linear.
+- ``periodic``: the record is taken as one period of a periodic signal (circular convolution); right
+  for data that are one period of multisine forcing in steady state, such as the AE4320 runs.
+- ``auto`` (default): ``zero`` when the record has run-in before the window, ``periodic`` when the
+  window is the whole record (there is then no run-in to absorb a start-up transient).
+
+Cost: the mean squared output error over the window, J = (1/N) sum (u - u_hat)^2. For Gaussian
+residuals of unknown variance, minimising J maximises the likelihood: -log L = N/2 log(2 pi J) + N/2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.fft as sfft
+
+from pilotsim.errors import PilotsimError
+from pilotsim.models import PilotModel, fft_length, rfft_omega
+from pilotsim.records import DataRecord
+
+_CHUNK = 8  # population rows evaluated together (keeps the working set in cache)
+
+
+class Problem:
+    """Precomputed spectra of one record's inputs, for fast repeated evaluation of a model."""
+
+    def __init__(self, record: DataRecord, model: PilotModel, window: float | None = None,
+                 initial: str = "auto") -> None:
+        missing = [k for k in model.inputs + ["u"] if not record.has(k)]
+        if missing:
+            have = ", ".join(k for k in ("ft", "fd", "e", "x", "u") if record.has(k))
+            raise PilotsimError(f"model {model.name!r} needs signal(s) {', '.join(missing)}; the data have {have}")
+        if initial not in ("auto", "zero", "periodic"):
+            raise PilotsimError(f"initial must be auto, zero or periodic, not {initial!r}")
+        self.model = model
+        self.record = record
+        self.n = record.n
+        self.nw = record.window_samples(window)
+        self.fs = record.fs
+        self.start = self.n - self.nw
+        self.initial = ("periodic" if self.nw == self.n else "zero") if initial == "auto" else initial
+        self.nfft = self.n if self.initial == "periodic" else fft_length(self.n)
+        self.omega = rfft_omega(self.nfft, self.fs)
+        self.spectra = {k: sfft.rfft(record.signal(k), self.nfft) for k in model.inputs}
+        self.u = np.asarray(record.u[self.start:], float)
+        self.u_var = float(np.var(self.u))
+        self.n_evaluations = 0
+        self.parent: Problem | None = None
+
+    def decimated(self, q: int) -> "Problem":
+        """The same problem on signals low-passed to fs/(2q) and sampled at fs/q (for global search).
+
+        The bins above the new Nyquist frequency are dropped, so the coarse cost is the fine one
+        without its high-frequency part; basins of attraction are the same where the model's
+        dynamics lie well below fs/(2q). Evaluations are counted on the parent problem.
+        """
+        if q == 1 or self.nfft % q or self.start % q or self.n % q:
+            return self
+        c = object.__new__(Problem)
+        c.__dict__.update(self.__dict__)
+        c.nfft = self.nfft // q
+        c.fs = self.fs / q
+        c.n, c.nw, c.start = self.n // q, self.nw // q, self.start // q
+        m = c.nfft // 2 + 1
+        c.omega = self.omega[:m]
+        c.spectra = {k: v[:m] / q for k, v in self.spectra.items()}
+        U = sfft.rfft(self.record.u, self.nfft)[:m] / q
+        U[-1] = U[-1].real  # the new Nyquist bin of a real signal
+        c.u = sfft.irfft(U, c.nfft)[c.start:c.n]
+        c.u_var = float(np.var(c.u))
+        c.parent = self
+        return c
+
+    def _count(self, k: int) -> None:
+        target = self.parent if self.parent is not None else self
+        target.n_evaluations += k
+
+    @property
+    def window(self) -> float:
+        return self.nw / self.fs
+
+    def _to_time(self, spectrum: np.ndarray) -> np.ndarray:
+        return sfft.irfft(spectrum, self.nfft, axis=-1)[..., self.start:self.n]
+
+    def predict(self, theta: np.ndarray) -> np.ndarray:
+        """u_hat over the window for theta of shape (p,) or (P, p)."""
+        theta = np.asarray(theta, float)
+        if theta.ndim == 2 and theta.shape[0] > _CHUNK:
+            return np.concatenate([self.predict(theta[i:i + _CHUNK]) for i in range(0, theta.shape[0], _CHUNK)])
+        self._count(1 if theta.ndim == 1 else theta.shape[0])
+        resp = self.model.response(self.omega, theta)
+        total = sum(resp[k] * self.spectra[k] for k in self.model.inputs)
+        return self._to_time(total)
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        return self.u - self.predict(theta)
+
+    def cost(self, theta: np.ndarray) -> np.ndarray | float:
+        """Mean squared output error over the window (per row for a population)."""
+        r = self.residuals(theta)
+        return np.mean(r * r, axis=-1)
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """d u_hat / d theta over the window, shape (N, p), from the analytic frequency-response derivatives."""
+        theta = np.asarray(theta, float)
+        self._count(theta.size)
+        jac = self.model.jacobian(self.omega, theta)
+        total = sum(jac[k] * self.spectra[k] for k in self.model.inputs)
+        return self._to_time(total).T
+
+    def vaf(self, theta: np.ndarray) -> float:
+        """Variance accounted for, %: 100 (1 - var(u - u_hat) / var(u))."""
+        r = self.residuals(theta)
+        return 100.0 * (1.0 - float(np.var(r)) / self.u_var)
+
+    def standard_errors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cramer-Rao bound: cov = s^2 (J^T J)^{-1}, s^2 = RSS / (N - p); returns (std errors, cov).
+
+        This is the inverse Fisher information of the output-error likelihood with white residuals.
+        """
+        jac = self.jacobian(theta)
+        r = self.residuals(theta)
+        n, p = jac.shape
+        s2 = float(r @ r) / max(n - p, 1)
+        try:
+            cov = s2 * np.linalg.inv(jac.T @ jac)
+        except np.linalg.LinAlgError:
+            cov = np.full((p, p), np.nan)
+        se = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
+        return se, cov
+
+    def bic(self, cost: float, n_params: int) -> float:
+        """Bayesian information criterion N log(J) + k log N (J the mean squared error)."""
+        return self.nw * math.log(max(cost, 1e-300)) + n_params * math.log(self.nw)
