@@ -144,6 +144,60 @@ def plugins(as_json: bool) -> None:
         console.print(f"[red]failed to load plugin {p['name']!r}[/red] from {p['distribution']} ({p['group']}): {p['reason']}")
 
 
+@cli.command()
+@click.argument("data", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--model", default="pool2011", show_default=True, help="Pilot model preset.")
+@click.option("--estimator", type=click.Choice(["fast", "paper"]), default="fast", show_default=True)
+@click.option("--window", type=float, help="Measurement window, s (default: the file's metadata, else all).")
+@click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
+@click.option("--validate", "validate", type=click.Path(dir_okay=False), help="Also evaluate the fit on this file.")
+@click.option("--validate-group", metavar="NAME", help="Struct for the --validate file.")
+@click.option("--initial", type=click.Choice(["auto", "zero", "periodic"]), default="auto", show_default=True,
+              help="Initial conditions of the model's response (see docs).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per DATA file, one per line.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the JSON lines to this file.")
+@_errors
+def identify(data, model, estimator, window, group, validate, validate_group, initial, seed, as_json, output) -> None:
+    """Estimate pilot-model parameters from measured e, x and u (maximum likelihood, output error)."""
+    from pilotsim.identify import identify_file
+    from pilotsim.io import atomic_write
+
+    if window is not None and not window > 0:
+        raise click.UsageError(f"--window must be positive, got {window:g}")
+    rows = []
+    for path in data:
+        row = identify_file(path, model, estimator, window, group, validate, validate_group, seed, initial)
+        rows.append(row)
+        if as_json:
+            click.echo(json.dumps(row))
+        else:
+            _print_fit(row)
+    if output:
+        text = "".join(json.dumps(r) + "\n" for r in rows).encode()
+        atomic_write(Path(output), lambda fh: fh.write(text))
+
+
+def _print_fit(row: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{row['file']}: {row['model']} ({row['estimator']})", title_justify="left")
+    for col in ("parameter", "estimate", "std error (CRB)", "std error (robust)"):
+        table.add_column(col, justify="right" if col != "parameter" else "left")
+    for name, value in row["estimates"].items():
+        table.add_row(name, f"{value:.4g}", f"{row['std_errors'][name]:.2g}",
+                      f"{row['std_errors_robust'].get(name, float('nan')):.2g}")
+    console = Console()
+    console.print(table)
+    line = (f"VAF {row['vaf']:.2f} %, cost {row['cost']:.4g}, BIC {row['bic']:.1f}, {row['n_samples']} samples "
+            f"at {row['fs']:g} Hz ({row['initial']} initial conditions), {row['n_evaluations']} evaluations, "
+            f"{row['seconds']:.2f} s, {'converged' if row['converged'] else 'NOT converged'}")
+    if "validation" in row:
+        line += f"; validation VAF {row['validation']['vaf']:.2f} % on {row['validation']['file']}"
+    console.print(line)
+
+
 def _not_yet(name: str, issue: str):
     @cli.command(name=name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
                  help=f"Not implemented yet ({issue}).")
@@ -153,7 +207,6 @@ def _not_yet(name: str, issue: str):
     return cmd
 
 
-_not_yet("identify", "maximum-likelihood identification is planned, issue 3")
 _not_yet("sweep", "Monte-Carlo sweeps are planned, issue 4")
 _not_yet("report", "reports are planned, issue 4")
 _not_yet("diagnose", "model diagnosis is planned, issue 5")

@@ -173,7 +173,10 @@ class FitResult(BaseModel):
 
     - ``cost``: mean squared output error over the window, J = (1/N) sum (u - u_hat)^2
     - ``vaf``: variance accounted for, 100 (1 - var(u - u_hat) / var(u)) %
-    - ``std_errors``: Cramer-Rao bound, sqrt(diag(s^2 (J_theta^T J_theta)^{-1})), s^2 = N J / (N - p)
+    - ``std_errors``: Cramer-Rao bound, sqrt(diag(s^2 (J_theta^T J_theta)^{-1})), s^2 = N J / (N - p);
+      it assumes white residuals
+    - ``std_errors_robust``: the sandwich (J^T J)^{-1} J^T S J (J^T J)^{-1} with S the residuals'
+      autocovariance (Newey-West, 2 s of lags): right for coloured remnant, such as the paper's
     - ``bic``: N log(J) + p log(N)
     - ``n_evaluations``: model evaluations (one per predicted trace; a Jacobian counts p)
     """
@@ -184,6 +187,7 @@ class FitResult(BaseModel):
     estimator: str
     estimates: dict[str, float]
     std_errors: dict[str, float]
+    std_errors_robust: dict[str, float] = Field(default_factory=dict)
     cost: float
     vaf: float
     bic: float

@@ -112,3 +112,71 @@ def test_bad_input_one_line_no_file(runner, tmp_path, args, message):
 def test_unbuilt_commands_say_so(runner, cmd):
     result = runner.invoke(cli, [cmd])
     assert result.exit_code == 1 and "not implemented yet" in result.output
+
+
+# -- identify -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs")
+    runner = CliRunner()
+    for seed in (1, 2):
+        r = runner.invoke(cli, ["simulate", "--seed", str(seed), "-o", str(d / f"r{seed}.csv")])
+        assert r.exit_code == 0, r.output
+    return d
+
+
+def test_identify_json_several_files_and_validation(runner, two_runs, tmp_path):
+    files = [str(two_runs / "r1.csv"), str(two_runs / "r2.csv")]
+    out = tmp_path / "fits.json"
+    result = runner.invoke(cli, ["identify", *files, "--json", "--validate", files[1], "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(line) for line in result.output.strip().splitlines()]
+    assert [r["file"] for r in rows] == files
+    keys = {"file", "model", "estimator", "estimates", "std_errors", "cost", "vaf", "n_samples", "fs", "window",
+            "converged", "n_evaluations", "seconds", "validation"}
+    for r in rows:
+        assert keys <= set(r)
+        assert set(r["estimates"]) == {"K_pv", "T_L", "K_pm", "tau_v", "tau_m", "omega_nm", "zeta_nm"}
+        assert r["n_samples"] == 8192 and r["window"] == pytest.approx(81.92) and r["fs"] == pytest.approx(100)
+        assert 0 < r["validation"]["vaf"] <= 100
+    assert [json.loads(line) for line in out.read_text().splitlines()] == rows
+
+
+def test_identify_table_output(runner, two_runs):
+    result = runner.invoke(cli, ["identify", str(two_runs / "r1.csv"), "--model", "visual-lead"])
+    assert result.exit_code == 0, result.output
+    assert "K_pv" in result.output and "VAF" in result.output
+
+
+def test_identify_ae4320(runner):
+    from conftest import shared_data
+
+    path = str(shared_data("ae4320/ae4320_dataset.mat"))
+    result = runner.invoke(cli, ["identify", path, "--group", "identification", "--model", "visual-lead",
+                                 "--validate", path, "--validate-group", "validation", "--json"])
+    assert result.exit_code == 0, result.output
+    row = json.loads(result.output)
+    assert row["vaf"] > 65 and row["validation"]["vaf"] > 65
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--model", "nope"], "unknown model 'nope'"),
+    (["--window", "200"], "longer than the record"),
+    (["--window", "-1"], "--window must be positive"),
+    (["--estimator", "magic"], "Invalid value for '--estimator'"),
+    (["--group", "g"], "--group applies to .mat files only"),
+])
+def test_identify_bad_input(runner, two_runs, tmp_path, args, message):
+    out = tmp_path / "o.json"
+    result = runner.invoke(cli, ["identify", str(two_runs / "r1.csv"), *args, "-o", str(out)])
+    assert result.exit_code in (1, 2)
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
+    assert len(errors) == 1 and message in errors[0], result.output
+    assert not out.exists()
+
+
+def test_identify_needs_x_for_pool2011(runner, tmp_path):
+    p = tmp_path / "no_x.csv"
+    p.write_text("t,e,u\n" + "".join(f"{i / 100},{np.sin(i / 10)},{np.cos(i / 10)}\n" for i in range(500)))
+    result = runner.invoke(cli, ["identify", str(p)])
+    assert result.exit_code == 1 and "needs signal(s) x" in result.output and "Traceback" not in result.output

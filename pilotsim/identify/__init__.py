@@ -43,10 +43,12 @@ def identify(record: DataRecord, model: PilotModel | str = "pool2011", estimator
 def result_for(problem: Problem, theta: np.ndarray, estimator: str, converged: bool, seconds: float) -> FitResult:
     model = problem.model
     se, _ = problem.standard_errors(theta)
+    robust = problem.robust_standard_errors(theta)
     cost = float(problem.cost(theta))
     return FitResult(
         model=model.name, estimator=estimator, estimates=model.as_dict(theta),
-        std_errors={n: float(v) for n, v in zip(model.names, se)}, cost=cost, vaf=problem.vaf(theta),
+        std_errors={n: float(v) for n, v in zip(model.names, se)},
+        std_errors_robust={n: float(v) for n, v in zip(model.names, robust)}, cost=cost, vaf=problem.vaf(theta),
         bic=problem.bic(cost, len(model.names)), n_samples=problem.nw, fs=problem.fs, window=problem.window,
         initial=problem.initial, converged=converged, n_evaluations=problem.n_evaluations, seconds=seconds,
         within_bounds=bool(np.all((theta >= model.lower) & (theta <= model.upper))))
@@ -60,4 +62,19 @@ def evaluate(record: DataRecord, fit: FitResult, window: float | None = None, in
     return {"vaf": problem.vaf(theta), "cost": float(problem.cost(theta)), "n_samples": problem.nw}
 
 
-__all__ = ["ESTIMATORS", "Problem", "evaluate", "identify"]
+def identify_file(path, model: str = "pool2011", estimator: str = "fast", window: float | None = None,
+                  group: str | None = None, validate=None, validate_group: str | None = None, seed: int = 0,
+                  initial: str = "auto") -> dict:
+    """Load ``path``, fit, optionally validate on a second file; a JSON-ready dict (the CLI's row)."""
+    from pilotsim.io import read_record
+
+    record = read_record(path, group=group)
+    fit = identify(record, model, estimator, window, seed, initial)
+    row = {"file": str(path), **fit.model_dump()}
+    if validate is not None:
+        other = read_record(validate, group=validate_group)
+        row["validation"] = {"file": str(validate), **evaluate(other, fit, None, initial)}
+    return row
+
+
+__all__ = ["ESTIMATORS", "Problem", "evaluate", "identify", "identify_file"]

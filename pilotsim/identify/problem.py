@@ -137,6 +137,28 @@ class Problem:
         se = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
         return se, cov
 
+    def robust_standard_errors(self, theta: np.ndarray, max_lag: float = 2.0) -> np.ndarray:
+        """Standard errors that allow for coloured residuals: the sandwich
+        (J^T J)^{-1} J^T S J (J^T J)^{-1}, S the residuals' autocovariance to ``max_lag`` seconds
+        with a Bartlett taper (Newey-West). The Cramer-Rao bound assumes white residuals; the
+        remnant is coloured, so the bound understates the spread of output-error estimates."""
+        jac = self.jacobian(theta)
+        r = self.residuals(theta)
+        n, p = jac.shape
+        lags = min(int(round(max_lag * self.fs)), n - 1)
+        nfft = sfft.next_fast_len(n + lags + 1)
+        R = sfft.rfft(r, nfft)
+        acov = sfft.irfft(R * np.conj(R), nfft)[: lags + 1] / n
+        taper = 1.0 - np.arange(lags + 1) / (lags + 1)
+        kernel = np.zeros(nfft)
+        kernel[: lags + 1] = acov * taper
+        kernel[nfft - lags:] = (acov * taper)[1:][::-1]
+        SJ = sfft.irfft(sfft.rfft(kernel) [:, None] * sfft.rfft(jac, nfft, axis=0), nfft, axis=0)[:n]
+        bread = np.linalg.pinv(jac.T @ jac)
+        cov = bread @ (jac.T @ SJ) @ bread
+        d = np.diag(cov)
+        return np.sqrt(np.where(d >= 0, d, np.nan))
+
     def bic(self, cost: float, n_params: int) -> float:
         """Bayesian information criterion N log(J) + k log N (J the mean squared error)."""
         return self.nw * math.log(max(cost, 1e-300)) + n_params * math.log(self.nw)

@@ -1,0 +1,144 @@
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from pilotsim.errors import PilotsimError
+from pilotsim.identify import Problem, evaluate, identify
+from pilotsim.identify.fast import refine
+from pilotsim.identify.genetic import gauss_newton
+from pilotsim.io import read_record
+from pilotsim.models import get_model
+from pilotsim.records import DataRecord, ForcingSpec, RunConfig
+from pilotsim.simulate import simulate
+
+AE_PLANT = "10.62*(s+0.99)/(s*(s^2+2.58*s+7.61))"
+
+# Noise-free cases: every preset, with a controlled element its structure suits.
+PRESET_CASES = {
+    "pool2011": RunConfig(remnant_ratio=0.0, seed=0),
+    "visual-gain": RunConfig(model="visual-gain", controlled_element=AE_PLANT, params={"K_pv": 1.5},
+                             remnant_ratio=0.0),
+    "visual-lead": RunConfig(model="visual-lead", controlled_element="4/s^2", params={"K_pv": 1.0, "T_L": 0.8},
+                             target=ForcingSpec(name="ramp", params={"rate": 3.0}), remnant_ratio=0.0),
+    "visual-leadlag": RunConfig(model="visual-leadlag", controlled_element="1/s",
+                                params={"K_pv": 2.0, "T_L": 0.4, "T_I": 1.5, "tau_v": 0.3}, remnant_ratio=0.0),
+}
+
+
+@pytest.mark.parametrize("name", list(PRESET_CASES))
+def test_noise_free_recovery_of_every_preset(name):
+    """Issue 3: better than 0.5 % on every parameter (measured: about 1e-4 % or better)."""
+    cfg = PRESET_CASES[name]
+    rec = simulate(cfg)
+    fit = identify(rec, cfg.model)
+    truth = get_model(cfg.model).as_dict(get_model(cfg.model).vector(cfg.params))
+    for k, v in truth.items():
+        assert fit.estimates[k] == pytest.approx(v, rel=5e-3), f"{name} {k}: {fit.estimates[k]} vs {v}"
+    assert fit.vaf > 99.99 and fit.converged
+
+
+def test_cost_at_the_truth_is_the_remnant_power():
+    """Stage one of a certified test: at the true parameters the output error is exactly the remnant."""
+    rec = simulate(RunConfig(seed=5))
+    problem = Problem(rec, get_model("pool2011"))
+    n_w = rec.extra["n"][-8192:]
+    # the loop and the model are both exact FFT convolutions; what separates them is band-limiting
+    # leakage of the record's ends (measured 1e-5 relative)
+    assert problem.cost(get_model("pool2011").nominal) == pytest.approx(np.mean(n_w**2), rel=1e-4)
+
+
+def test_fits_are_seeded():
+    rec = simulate(RunConfig(seed=2, target=ForcingSpec(name="ramp", params={"rate": 10.0})))
+    a, b = identify(rec, seed=4), identify(rec, seed=4)
+    assert a.estimates == b.estimates and a.cost == b.cost
+
+
+def test_gauss_newton_and_trust_region_meet_at_the_same_optimum():
+    """Two local solvers, from two starts, reach the same point (stage two of a certified test)."""
+    rec = simulate(RunConfig(seed=9))
+    m = get_model("pool2011")
+    problem = Problem(rec, m)
+    start = m.nominal * np.array([1.1, 0.9, 1.1, 1.05, 0.95, 1.05, 1.1])
+    gn, ok = gauss_newton(problem, start)
+    trf = refine(problem, m.nominal * 0.95)
+    assert ok
+    np.testing.assert_allclose(gn, trf.x, rtol=1e-4)
+    assert float(problem.cost(gn)) == pytest.approx(float(np.mean(trf.fun**2)), rel=1e-9)
+
+
+def test_paper_protocol_and_fast_reach_the_same_cost():
+    rec = simulate(RunConfig(seed=3, target=ForcingSpec(name="ramp", params={"rate": 3.0})))
+    fast = identify(rec, estimator="fast")
+    paper = identify(rec, estimator="paper", seed=1)
+    # both end in a converged local solve: equal to solver tolerance (1e-10 relative in cost)
+    assert fast.cost <= paper.cost * (1 + 1e-8)
+    assert paper.n_evaluations > 10 * fast.n_evaluations
+    for k in fast.estimates:
+        assert fast.estimates[k] == pytest.approx(paper.estimates[k], rel=1e-3, abs=1e-6), k
+
+
+def test_monte_carlo_ms_condition_is_centred_with_honest_standard_errors():
+    """Issue 3, 20 % remnant, MS target, 24 seeds.
+
+    - mean within 1.5 (robust) standard errors of an estimate of the truth (the closed loop with
+      coloured remnant biases output error a little: tau_m by about +4 %, the largest);
+    - the robust (coloured-residual) standard errors within a factor 1.6 of the observed spread
+      (measured 0.82-1.25 over 30 seeds);
+    - the white-residual Cramer-Rao bound is 2.5-6 times smaller than the spread: it is reported
+      because the paper's method defines it, and this test pins down that it understates.
+    """
+    m = get_model("pool2011")
+    est, crb, rob = [], [], []
+    for seed in range(24):
+        fit = identify(simulate(RunConfig(seed=500 + seed)), seed=seed)
+        est.append([fit.estimates[k] for k in m.names])
+        crb.append([fit.std_errors[k] for k in m.names])
+        rob.append([fit.std_errors_robust[k] for k in m.names])
+    est, crb, rob = map(np.array, (est, crb, rob))
+    spread = est.std(axis=0, ddof=1)
+    bias = est.mean(axis=0) - m.nominal
+    for i, name in enumerate(m.names):
+        assert abs(bias[i]) < 1.5 * rob[:, i].mean(), f"{name}: bias {bias[i]:.4g}, robust SE {rob[:, i].mean():.4g}"
+        ratio = rob[:, i].mean() / spread[i]
+        assert 1 / 1.6 < ratio < 1.6, f"{name}: robust SE / spread = {ratio:.2f}"
+        assert crb[:, i].mean() < 0.7 * spread[i], f"{name}: CRB {crb[:, i].mean():.3g} vs spread {spread[i]:.3g}"
+
+
+def test_evaluate_validates_without_refitting():
+    a = simulate(RunConfig(seed=1))
+    b = simulate(RunConfig(seed=2))
+    fit = identify(a)
+    v = evaluate(b, fit)
+    assert 70 < v["vaf"] < fit.vaf + 2  # another realization: close to, not above, the fitted VAF
+
+
+def test_missing_signal_and_window_errors():
+    t = np.arange(2000) / 100
+    rec = DataRecord(t=t, e=np.sin(t), u=np.cos(t))
+    with pytest.raises(PilotsimError, match="needs signal\\(s\\) x"):
+        identify(rec, "pool2011")
+    with pytest.raises(PilotsimError, match="longer than the record"):
+        identify(rec, "visual-gain", window=50)
+    with pytest.raises(PilotsimError, match="unknown estimator"):
+        identify(rec, "visual-gain", estimator="magic")
+
+
+@pytest.fixture(scope="module")
+def ae4320():
+    path = shared_data("ae4320/ae4320_dataset.mat")
+    return read_record(path, group="identification"), read_record(path, group="validation")
+
+
+def test_ae4320_real_data(ae4320):
+    """Identification and validation VAF of the three visual models on real data.
+
+    Measured (fast estimator): gain 72.6 / 73.6 %, lead 73.1 / 74.3 %, lead-lag 75.7 / 77.3 %
+    (identification / validation). Nested models cannot fit worse than the models they contain,
+    which checks that the search found the global optimum of each."""
+    ident, valid = ae4320
+    fits = {m: identify(ident, m) for m in ("visual-gain", "visual-lead", "visual-leadlag")}
+    vals = {m: evaluate(valid, f)["vaf"] for m, f in fits.items()}
+    assert fits["visual-gain"].cost >= fits["visual-lead"].cost >= fits["visual-leadlag"].cost
+    for m in fits:
+        assert 65 < fits[m].vaf < 90 and 65 < vals[m] < 90, (m, fits[m].vaf, vals[m])
+        assert fits[m].initial == "periodic" and fits[m].within_bounds
