@@ -5,12 +5,13 @@
    fixed delays, lags and neuromuscular parameters the best gains are a linear least-squares
    solution. A scrambled Sobol set of those nonlinear parameters (plus the model's nominal point)
    is ranked by the cost with its best gains, so the search is over 4 dimensions (pool2011), not 7.
-2. Refinement: the best few screened points, mapped back to the model's parameters and put inside
-   the bounds, each get a local solve of ``scipy.optimize.least_squares`` (trust-region
-   reflective, bounded) with the analytic Jacobian from the frequency-response derivatives.
-3. Steps 1 and 2 run on the problem decimated 4 times (the signals low-passed, so the cost keeps
-   all of its structure below 78 rad/s at 100 Hz); the lowest coarse optimum is then solved to
-   convergence on the full problem, whose cost is the one reported.
+2. Local search: the best few screened points, mapped back to the model's parameters and put
+   inside the bounds, are improved together by a batched Levenberg-Marquardt with the analytic
+   Jacobian from the frequency-response derivatives (steps projected onto the bounds).
+3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
+   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed); the
+   lowest coarse point is then solved to convergence on the full problem, whose cost is the one
+   reported, by ``scipy.optimize.least_squares`` (trust-region reflective, bounded).
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ from scipy.stats import qmc
 from pilotsim.identify.problem import Problem
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
-N_REFINE = 6  # screened points given a local solve on the coarse problem
+N_REFINE = 8  # screened points given a local solve on the coarse problem
 SHORT_NFEV = 12  # iterations of that solve; the best is then solved to convergence on the full problem
-DECIMATE = 4  # screening and first solves at fs/4 (25 Hz for 100 Hz data: Nyquist 78 rad/s)
+DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
 def _basis_layout(model):
@@ -105,11 +106,39 @@ def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
                          method="trf", x_scale="jac", ftol=1e-10, xtol=1e-9, gtol=1e-10, max_nfev=max_nfev)
 
 
+def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on several starts at once (one batched model evaluation per step), with
+    the steps projected onto the bounds; returns (thetas, costs). A search stage, not a final solve."""
+    model = problem.model
+    lo, hi = model.lower, model.upper
+    theta = np.array(theta, float)
+    r = problem.u - problem.predict(theta)
+    cost = np.mean(r * r, axis=-1)
+    lam = np.full(theta.shape[0], 1e-3)
+    eye = np.eye(theta.shape[1])
+    for _ in range(iterations):
+        jac = problem.jacobian(theta)  # (P, N, p)
+        a = np.einsum("pni,pnj->pij", jac, jac)
+        g = np.einsum("pni,pn->pi", jac, r)
+        damp = a * eye * lam[:, None, None] + eye * 1e-12 * np.trace(a, axis1=1, axis2=2)[:, None, None]
+        try:
+            step = np.linalg.solve(a + damp, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            break
+        trial = np.clip(theta + step, lo, hi)
+        r_new = problem.u - problem.predict(trial)
+        c_new = np.mean(r_new * r_new, axis=-1)
+        better = c_new < cost
+        theta[better], r[better], cost[better] = trial[better], r_new[better], c_new[better]
+        lam = np.where(better, lam / 3, lam * 4)
+    return theta, cost
+
+
 def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     """Best theta and whether its local solve converged."""
     coarse = problem.decimated(DECIMATE)
     candidates = screen(coarse, seed)
-    short = [refine(coarse, theta0, max_nfev=SHORT_NFEV) for _, theta0 in candidates[:N_REFINE]]
-    start = min(short, key=lambda r: r.cost)
-    res = refine(problem, start.x)
+    starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
+    thetas, costs = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV)
+    res = refine(problem, thetas[int(np.argmin(costs))])
     return res.x, bool(res.status > 0)

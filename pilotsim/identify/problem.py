@@ -109,12 +109,13 @@ class Problem:
         return np.mean(r * r, axis=-1)
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
-        """d u_hat / d theta over the window, shape (N, p), from the analytic frequency-response derivatives."""
+        """d u_hat / d theta over the window, shape (N, p) (or (P, N, p) for a population), from the
+        analytic frequency-response derivatives."""
         theta = np.asarray(theta, float)
         self._count(theta.size)
         jac = self.model.jacobian(self.omega, theta)
         total = sum(jac[k] * self.spectra[k] for k in self.model.inputs)
-        return self._to_time(total).T
+        return np.swapaxes(self._to_time(total), -1, -2)
 
     def vaf(self, theta: np.ndarray) -> float:
         """Variance accounted for, %: 100 (1 - var(u - u_hat) / var(u))."""
