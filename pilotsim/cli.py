@@ -198,6 +198,114 @@ def _print_fit(row: dict) -> None:
     console.print(line)
 
 
+@cli.command()
+@click.option("--ramps", metavar="LIST", help="Ramp rates, deg/s (default 0.5,1,3,10,inf).")
+@click.option("--conditions", metavar="LIST", help="Conditions to run, e.g. NO,MS,R3.0 (default: NO, MS and the ramps).")
+@click.option("--realizations", type=int, help="Remnant realizations per condition (default 100).")
+@click.option("--estimator", type=click.Choice(["fast", "paper"]), help="Estimator (default fast).")
+@click.option("--workers", type=int, help="Local worker processes (default: all cores).")
+@click.option("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (pilotsim[dask]).")
+@click.option("--store", "store_path", default="pilotsim-results.sqlite", show_default=True,
+              type=click.Path(dir_okay=False), help="SQLite results store; an existing one is resumed.")
+@click.option("--new", is_flag=True, help="Replace an existing store instead of resuming it.")
+@click.option("--seed", type=int, help="Sweep seed (default 0).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
+@_errors
+def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_path, new, seed, config_file) -> None:
+    """Monte-Carlo study: simulate and identify every (condition, realization) into a results store."""
+    from pilotsim.sweep import SweepConfig, SweepInterrupted, parse_ramps, run_sweep
+
+    cfg = load_toml(config_file)
+    if ramps is not None:
+        cfg["ramps"] = parse_ramps(ramps)
+    if conditions is not None:
+        cfg["conditions"] = [c for c in conditions.split(",") if c.strip()]
+    for key, value in (("realizations", realizations), ("estimator", estimator), ("seed", seed)):
+        if value is not None:
+            cfg[key] = value
+    if workers is not None and workers < 1:
+        raise click.UsageError("--workers must be at least 1")
+    config = SweepConfig(**cfg)
+    config.condition_specs()  # bad condition names fail here, before anything is written
+    with _progress_bar("identifications") as update:
+        try:
+            summary = run_sweep(config, store_path, workers, scheduler, new=new, progress=update)
+        except SweepInterrupted as exc:
+            click.echo(str(exc), err=True)
+            sys.exit(130)
+    click.echo(f"{summary.store}: {summary.total} identifications ({summary.already_done} already there, "
+               f"{summary.ran} run now)")
+
+
+class _progress_bar:
+    """A rich progress bar with rate and time left, fed (done, total) by the library."""
+
+    def __init__(self, what: str) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.progress = Progress(TextColumn(what), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False)
+        self.task = None
+        self.start = None
+
+    def __enter__(self):
+        import time
+
+        def update(done: int, total: int) -> None:
+            now = time.perf_counter()
+            if self.task is None:  # started on the first report, so early errors print alone
+                self.progress.start()
+                self.task = self.progress.add_task("", total=total, completed=done, rate="")
+                self.start, self.first = now, done
+                return
+            rate = (done - self.first) / max(now - self.start, 1e-9)
+            self.progress.update(self.task, completed=done, total=total, rate=f"{rate:.1f}/s")
+
+        return update
+
+    def __exit__(self, *exc) -> None:
+        self.progress.stop()
+
+
+@cli.command()
+@click.argument("store", default="pilotsim-results.sqlite", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write an HTML report here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@_errors
+def report(store, out_dir, as_json) -> None:
+    """Bias, spread and normality of the estimates in a results store; figures with -o DIR."""
+    from pilotsim.report import load, summary_json, write_report
+
+    if as_json:
+        click.echo(json.dumps(summary_json(store)))
+    if out_dir:
+        with _progress_bar("figures") as update:
+            path = write_report(store, out_dir, progress=update)
+        click.echo(f"wrote {path}")
+    if not as_json and not out_dir:
+        _print_summary(load(store)[3])
+
+
+def _print_summary(summary: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="estimates per condition (bias and std in % of the true value)", title_justify="left")
+    for col in ("condition", "parameter", "n", "mean", "bias %", "std %", "D", "p", "normal"):
+        table.add_column(col, justify="left" if col in ("condition", "parameter") else "right")
+
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    for c, params in summary["conditions"].items():
+        for k, s in params.items():
+            table.add_row(c, k, str(s["n"]), f(s["mean"], ".4g"), f(s["bias_pct"], ".1f"), f(s["std_pct"], ".1f"),
+                          f(s["lilliefors_D"], ".3f"), f(s["lilliefors_p"], ".3f"),
+                          {True: "yes", False: "no", None: "-"}[s["normal"]])
+        table.add_section()
+    Console().print(table)
+
+
 def _not_yet(name: str, issue: str):
     @cli.command(name=name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
                  help=f"Not implemented yet ({issue}).")
@@ -207,8 +315,6 @@ def _not_yet(name: str, issue: str):
     return cmd
 
 
-_not_yet("sweep", "Monte-Carlo sweeps are planned, issue 4")
-_not_yet("report", "reports are planned, issue 4")
 _not_yet("diagnose", "model diagnosis is planned, issue 5")
 
 

@@ -1,0 +1,58 @@
+"""Per condition and parameter: mean, bias and spread (% of the true value) and the Lilliefors test.
+
+- bias_pct = 100 (mean - true) / true
+- std_pct = 100 std / |true| (sample standard deviation, ddof = 1)
+- Lilliefors (statsmodels): D, the largest distance between the empirical distribution and a normal
+  one with the sample's mean and standard deviation, and its p-value; ``normal`` is p >= alpha.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+ALPHA = 0.05
+MIN_FOR_TEST = 5
+
+
+def lilliefors(values: np.ndarray) -> tuple[float | None, float | None]:
+    """(D, p) or (None, None) when there are too few values or no spread to test."""
+    x = np.asarray(values, float)
+    if x.size < MIN_FOR_TEST or np.ptp(x) == 0:
+        return None, None
+    from statsmodels.stats.diagnostic import lilliefors as _lf
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # p-values beyond the table's range are clipped, with a warning
+        d, p = _lf(x, dist="norm", pvalmethod="table")
+    return float(d), float(p)
+
+
+def parameter_summary(values: np.ndarray, true: float) -> dict[str, Any]:
+    x = np.asarray(values, float)
+    mean = float(np.mean(x))
+    std = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
+    d, p = lilliefors(x)
+    scale = abs(true) if true != 0 else float("nan")
+    return {"mean": mean, "bias_pct": 100 * (mean - true) / scale if true != 0 else None,
+            "std_pct": 100 * std / scale if true != 0 and math.isfinite(std) else None,
+            "std": std if math.isfinite(std) else None,
+            "lilliefors_D": d, "lilliefors_p": p, "normal": None if p is None else bool(p >= ALPHA),
+            "n": int(x.size), "true": true}
+
+
+def summarize(rows: Iterable[Mapping[str, Any]], truth: Mapping[str, float],
+              order: list[str] | None = None) -> dict[str, Any]:
+    """{'conditions': {condition: {parameter: summary}}} from store rows."""
+    by_cond: dict[str, dict[str, list[float]]] = {}
+    for row in rows:
+        cond = by_cond.setdefault(row["condition"], {})
+        for k, v in row["estimates"].items():
+            cond.setdefault(k, []).append(v)
+    names = order or sorted(by_cond)
+    names = [c for c in names if c in by_cond] + [c for c in sorted(by_cond) if c not in names]
+    return {"conditions": {c: {k: parameter_summary(np.array(v), truth[k]) for k, v in by_cond[c].items()}
+                           for c in names}}
