@@ -78,6 +78,8 @@ def cli() -> None:
 @click.option("--disturbance-param", multiple=True, metavar="KEY=VALUE", help="Disturbance parameter; repeatable.")
 @click.option("--model", metavar="NAME", help="Pilot model preset (default: pool2011).")
 @click.option("--param", multiple=True, metavar="KEY=VALUE", help="Pilot parameter, e.g. K_pv=1.3; repeatable.")
+@click.option("--effect", "effect", multiple=True, metavar="NAME", help="Effect to add to the model; repeatable.")
+@click.option("--effect-param", multiple=True, metavar="KEY=VALUE", help="Effect parameter, e.g. K_ff=0.8.")
 @click.option("--controlled-element", metavar="EXPR", help="H_c(s), e.g. '4/s^2' (default) or '1/s'.")
 @click.option("--stick-gain", type=float, help="K_du (default 0.2865).")
 @click.option("--remnant-ratio", type=float, help="var(n)/var(u) over the window (default 0.2; 0: none).")
@@ -88,8 +90,9 @@ def cli() -> None:
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .csv or .npz.")
 @_errors
-def simulate(target, target_param, disturbance, disturbance_param, model, param, controlled_element,
-             stick_gain, remnant_ratio, seed, duration, measurement_window, fs, config_file, output) -> None:
+def simulate(target, target_param, disturbance, disturbance_param, model, param, effect, effect_param,
+             controlled_element, stick_gain, remnant_ratio, seed, duration, measurement_window, fs, config_file,
+             output) -> None:
     """Simulate the closed loop and write the run in the exchange format."""
     from pilotsim.io import write_record
     from pilotsim.simulate import simulate_config
@@ -106,6 +109,12 @@ def simulate(target, target_param, disturbance, disturbance_param, model, param,
             cfg[key] = spec
     if param:
         cfg["params"] = {**cfg.get("params", {}), **parse_pairs(param, "--param")}
+    if effect:
+        cfg["effects"] = list(effect)
+    if effect_param:
+        if not cfg.get("effects"):
+            raise click.UsageError("--effect-param needs an --effect")
+        cfg["params"] = {**cfg.get("params", {}), **parse_pairs(effect_param, "--effect-param")}
     for key, value in (("model", model), ("controlled_element", controlled_element), ("stick_gain", stick_gain),
                        ("remnant_ratio", remnant_ratio), ("seed", seed), ("duration", duration),
                        ("measurement_window", measurement_window), ("fs", fs)):

@@ -65,25 +65,56 @@ def h_scc(s: np.ndarray) -> np.ndarray:
     return (1 + 0.11 * s) / ((1 + 5.9 * s) * (1 + 0.005 * s))
 
 
+@dataclass(frozen=True)
+class Sensor:
+    """Fixed rational dynamics num(s)/den(s) (ascending powers), e.g. the canals or an inverse plant."""
+
+    name: str
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        from numpy.polynomial import polynomial as P
+
+        return P.polyval(s, self.num) / P.polyval(s, self.den)
+
+
+# Attitude x -> perceived angular acceleration through the canals: s^2 H_scc(s)
+SCC = Sensor("scc", (0.0, 0.0, 1.0, 0.11), tuple(np.polynomial.polynomial.polymul([1.0, 5.9], [1.0, 0.005])))
+
+
 def motion_sensor(s: np.ndarray) -> np.ndarray:
-    """Attitude x -> perceived angular acceleration through the canals: s^2 H_scc(s)."""
-    return s**2 * h_scc(s)
+    return SCC(s)
 
 
-SENSORS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"scc": motion_sensor}
+SENSORS: dict[str, Sensor] = {"scc": SCC}
 _SENSOR_CACHE: dict[tuple, np.ndarray] = {}
 
 
-def sensor_response(name: str, s: np.ndarray) -> np.ndarray:
-    """SENSORS[name](s), remembered for the last few frequency grids (they do not depend on theta)."""
-    key = (name, s.shape, hash(s.tobytes()))
+def _sensor(sensor: "str | Sensor") -> Sensor:
+    return SENSORS[sensor] if isinstance(sensor, str) else sensor
+
+
+def sensor_response(sensor: "str | Sensor", s: np.ndarray) -> np.ndarray:
+    """The sensor's response on grid s, remembered for the last few grids (it does not depend on theta)."""
+    sen = _sensor(sensor)
+    key = (sen, s.shape, hash(s.tobytes()))
     hit = _SENSOR_CACHE.get(key)
     if hit is None:
-        if len(_SENSOR_CACHE) > 16:
+        if len(_SENSOR_CACHE) > 32:
             _SENSOR_CACHE.clear()
-        hit = _SENSOR_CACHE[key] = SENSORS[name](s)
+        hit = _SENSOR_CACHE[key] = sen(s)
         hit.setflags(write=False)
     return hit
+
+
+LOWPASS_ZETA = 2**-0.5
+
+
+def lowpass_response(w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Second-order low-pass w^2/(s^2 + sqrt(2) w s + w^2) and its denominator."""
+    den = s**2 + 2 * LOWPASS_ZETA * w * s + w**2
+    return w**2 / den, den
 
 
 @dataclass(frozen=True)
@@ -94,10 +125,11 @@ class Channel:
     sign: float = 1.0
     lead: str | None = None
     lag: str | None = None
-    sensor: str | None = None  # key of SENSORS: fixed dynamics
+    sensor: "str | Sensor | None" = None  # fixed dynamics: a key of SENSORS or a Sensor
+    lowpass: str | None = None  # parameter: natural frequency of a second-order low-pass
 
     def param_names(self) -> list[str]:
-        return [n for n in (self.gain, self.lead, self.lag, self.delay) if n]
+        return [n for n in (self.gain, self.lead, self.lag, self.delay, self.lowpass) if n]
 
 
 @dataclass(frozen=True)
@@ -107,11 +139,15 @@ class PilotModel:
     parameters: tuple[Parameter, ...]
     channels: tuple[Channel, ...]
     nm: tuple[str, str] = ("omega_nm", "zeta_nm")
+    drift: str | None = None  # parameter: fractional change of the visual (e) output over the window
+    saturation: str | None = None  # parameter: |u| limit at which the control output is clipped
+    effects: tuple[str, ...] = ()  # names of the effects that extended a preset into this model
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "index", {p.name: i for i, p in enumerate(self.parameters)})
         needed = {n for ch in self.channels for n in ch.param_names()} | set(self.nm)
+        needed |= {n for n in (self.drift, self.saturation) if n}
         missing = needed - set(self.index)
         if missing:
             raise ValueError(f"model {self.name}: channels use undeclared parameters {sorted(missing)}")
@@ -124,6 +160,11 @@ class PilotModel:
     @property
     def inputs(self) -> list[str]:
         return sorted({ch.input for ch in self.channels})
+
+    @property
+    def is_linear(self) -> bool:
+        """True when u_hat is a linear time-invariant response to the inputs."""
+        return self.drift is None and self.saturation is None
 
     @property
     def nominal(self) -> np.ndarray:
@@ -195,6 +236,8 @@ class PilotModel:
             h = h / (1 + par(ch.lag) * s)
         if ch.sensor:
             h = h * sensor_response(ch.sensor, s)
+        if ch.lowpass:
+            h = h * lowpass_response(par(ch.lowpass), s)[0]
         return h
 
     def jacobian(self, omega: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
@@ -219,6 +262,9 @@ class PilotModel:
                 core = core / (1 + par(ch.lag) * s)
             if ch.sensor:
                 core = core * sensor_response(ch.sensor, s)
+            if ch.lowpass:
+                lp, lp_den = lowpass_response(par(ch.lowpass), s)
+                core = core * lp
             lead = (1 + par(ch.lead) * s) if ch.lead else 1.0
             d_gain = core * lead
             full = par(ch.gain) * d_gain
@@ -228,6 +274,9 @@ class PilotModel:
             if ch.lag:
                 jac[..., self.index[ch.lag], :] += -full * s / (1 + par(ch.lag) * s)
             jac[..., self.index[ch.delay], :] += -s * full
+            if ch.lowpass:
+                w_lp = par(ch.lowpass)
+                jac[..., self.index[ch.lowpass], :] += full * (2 / w_lp - (2 * LOWPASS_ZETA * s + 2 * w_lp) / lp_den)
             jac[..., self.index[self.nm[0]], :] += full * dlog_w
             jac[..., self.index[self.nm[1]], :] += full * dlog_z
         return out

@@ -145,6 +145,7 @@ class RunConfig(BaseModel):
         default_factory=lambda: ForcingSpec(name="multisine", params={"table": "disturbance"}))
     model: str = "pool2011"
     params: dict[str, float] = Field(default_factory=dict)
+    effects: list[str] = Field(default_factory=list, description="effects (plugins) added to the model")
     controlled_element: str = "4/s^2"
     stick_gain: float = 0.2865
     remnant_ratio: float = Field(0.2, ge=0.0, lt=1.0, description="var(n)/var(u) over the window; 0: none")

@@ -15,6 +15,7 @@ window equals the requested ratio (u is linear in K_n).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -132,10 +133,25 @@ def forcing_context(config: RunConfig, ce: ControlledElement) -> ForcingContext:
                           fs=config.fs, controlled_element=ce)
 
 
-def simulate(config: RunConfig) -> DataRecord:
-    """Run one closed-loop simulation; the record carries its provenance as metadata."""
-    ce = parse_controlled_element(config.controlled_element)
+def build_model(config: RunConfig, ce: ControlledElement) -> PilotModel:
+    """The preset, extended by the configured effects."""
     model = get_model(config.model)
+    if config.effects:
+        from pilotsim.effects import EffectContext, extend_model
+
+        model = extend_model(model, list(config.effects), EffectContext(ce, config.stick_gain))
+    return model
+
+
+def simulate(config: RunConfig) -> DataRecord:
+    """Run one closed-loop simulation; the record carries its provenance as metadata.
+
+    LTI models are solved exactly in the frequency domain. Models with a gain drift or a saturation
+    run in :mod:`pilotsim.nonlinear`; their remnant gain is calibrated on the same model without the
+    nonlinearity (drift 0, no limit), and ``u_max`` defaults to 70 % of that run's peak |u|.
+    """
+    ce = parse_controlled_element(config.controlled_element)
+    model = build_model(config, ce)
     theta = model.vector(config.params)
     ctx = forcing_context(config, ce)
     n = int(round(config.duration * config.fs))
@@ -144,21 +160,33 @@ def simulate(config: RunConfig) -> DataRecord:
     disturbance = create(config.disturbance.name, config.disturbance.params)
     ft = np.asarray(target.signal(t, ctx), float)
     fd = np.asarray(disturbance.signal(t, ctx), float)
-    for name, sig in (("target", ft), ("disturbance", fd)):
+    for name, ff, sig in (("target", target, ft), ("disturbance", disturbance, fd)):
         if sig.shape != t.shape or not np.all(np.isfinite(sig)):
-            raise PilotsimError(f"{name} forcing function {getattr(type(target if name == 'target' else disturbance), 'name', '?')!r} "
-                                "returned a signal of the wrong shape or with non-finite values")
+            raise PilotsimError(f"{name} forcing function {getattr(ff, 'name', '?')!r} returned a signal of the "
+                                "wrong shape or with non-finite values")
     noise = np.random.default_rng(config.seed).standard_normal(n)
     nw = int(round(config.measurement_window * config.fs))
-    res = simulate_loop(model, theta, ce, config.stick_gain, ft, fd, config.fs, noise,
+    linear = model if model.is_linear else dataclasses.replace(model, drift=None, saturation=None)
+    res = simulate_loop(linear, theta, ce, config.stick_gain, ft, fd, config.fs, noise,
                         config.remnant_ratio, nw, config.remnant_time_constant,
                         ft_spectrum=analytic_spectrum(target, ctx))
+    x, e, u = res.x, res.e, res.u
+    if not model.is_linear:
+        from pilotsim.nonlinear import OVERSAMPLE, simulate_blocks
+
+        if model.saturation and model.saturation not in config.params:
+            theta[model.index[model.saturation]] = 0.7 * float(np.max(np.abs(res.u[-nw:])))
+        t_fine = np.arange(n * OVERSAMPLE) / (config.fs * OVERSAMPLE)
+        out = simulate_blocks(model, theta, ce, config.stick_gain, target.signal(t_fine, ctx),
+                              disturbance.signal(t_fine, ctx), np.interp(t_fine, t, res.n), config.fs, nw)
+        x, e, u = out["x"], out["e"], out["u"]
     meta = {
         "units": "rad",
         "measurement_window": nw / config.fs,
         "controlled_element": config.controlled_element,
         "stick_gain": config.stick_gain,
-        "model": model.name,
+        "model": config.model,
+        "effects": list(config.effects),
         "parameters": model.as_dict(theta),
         "target": {"name": config.target.name, "params": target.params.model_dump(mode="json")},
         "disturbance": {"name": config.disturbance.name, "params": disturbance.params.model_dump(mode="json")},
@@ -169,7 +197,9 @@ def simulate(config: RunConfig) -> DataRecord:
         "fs": config.fs,
         "generator": "pilotsim simulate",
     }
-    return DataRecord(t=res.t, ft=res.ft, fd=res.fd, e=res.e, x=res.x, u=res.u, extra={"n": res.n}, metadata=meta)
+    if not config.effects:
+        del meta["effects"]
+    return DataRecord(t=t, ft=ft, fd=fd, e=e, x=x, u=u, extra={"n": res.n}, metadata=meta)
 
 
 def simulate_config(config: RunConfig | dict) -> DataRecord:

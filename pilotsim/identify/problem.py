@@ -54,6 +54,12 @@ class Problem:
         self.u_var = float(np.var(self.u))
         self.n_evaluations = 0
         self.parent: Problem | None = None
+        self.tau = self._drift_time(self.nw)
+
+    @staticmethod
+    def _drift_time(nw: int) -> np.ndarray:
+        """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (gain drift)."""
+        return (np.arange(nw) - (nw - 1) / 2) / nw
 
     def decimated(self, q: int) -> "Problem":
         """The same problem on signals low-passed to fs/(2q) and sampled at fs/q (for global search).
@@ -76,6 +82,7 @@ class Problem:
         U[-1] = U[-1].real  # the new Nyquist bin of a real signal
         c.u = sfft.irfft(U, c.nfft)[c.start:c.n]
         c.u_var = float(np.var(c.u))
+        c.tau = self._drift_time(c.nw)
         c.parent = self
         return c
 
@@ -96,9 +103,21 @@ class Problem:
         if theta.ndim == 2 and theta.shape[0] > _CHUNK:
             return np.concatenate([self.predict(theta[i:i + _CHUNK]) for i in range(0, theta.shape[0], _CHUNK)])
         self._count(1 if theta.ndim == 1 else theta.shape[0])
-        resp = self.model.response(self.omega, theta)
-        total = sum(resp[k] * self.spectra[k] for k in self.model.inputs)
-        return self._to_time(total)
+        model = self.model
+        resp = model.response(self.omega, theta)
+        if model.is_linear:
+            return self._to_time(sum(resp[k] * self.spectra[k] for k in model.inputs))
+        others = [k for k in model.inputs if k != "e"]
+        u = self._to_time(sum(resp[k] * self.spectra[k] for k in others)) if others else 0.0
+        if "e" in resp:
+            visual = self._to_time(resp["e"] * self.spectra["e"])
+            if model.drift:
+                visual = visual * (1 + theta[..., model.index[model.drift], None] * self.tau)
+            u = u + visual
+        if model.saturation:
+            limit = theta[..., model.index[model.saturation], None]
+            u = np.clip(u, -limit, limit)
+        return u
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         return self.u - self.predict(theta)
@@ -112,10 +131,26 @@ class Problem:
         """d u_hat / d theta over the window, shape (N, p) (or (P, N, p) for a population), from the
         analytic frequency-response derivatives."""
         theta = np.asarray(theta, float)
+        if not self.model.is_linear:
+            return self._jacobian_fd(theta)
         self._count(theta.size)
         jac = self.model.jacobian(self.omega, theta)
         total = sum(jac[k] * self.spectra[k] for k in self.model.inputs)
         return np.swapaxes(self._to_time(total), -1, -2)
+
+    def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
+        """Central differences, for models with a drift or a saturation (not analytic there)."""
+        if theta.ndim != 1:
+            return np.stack([self._jacobian_fd(t) for t in theta])
+        span = self.model.upper - self.model.lower
+        cols = []
+        for i in range(theta.size):
+            h = 1e-6 * max(abs(theta[i]), 1e-3 * span[i], 1e-8)
+            up, dn = theta.copy(), theta.copy()
+            up[i] += h
+            dn[i] -= h
+            cols.append((self.predict(up) - self.predict(dn)) / (2 * h))
+        return np.stack(cols, axis=-1)
 
     def vaf(self, theta: np.ndarray) -> float:
         """Variance accounted for, %: 100 (1 - var(u - u_hat) / var(u))."""

@@ -1,0 +1,243 @@
+"""Effects: extensions of a pilot model that ``diagnose`` tests for and ``simulate --effect`` hides in data.
+
+Effects are plugins in the entry-point group ``pilotsim.effects``; the built-ins are registered the
+same way as a third-party effect would be. An effect adds parameters (with physical bounds and a
+neutral value at which it does nothing) and returns an extended :class:`~pilotsim.models.PilotModel`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+
+from pilotsim.errors import PilotsimError
+from pilotsim.forcing.registry import PluginInfo, PluginProblem, load_group
+from pilotsim.models import MOTION, Channel, Parameter, PilotModel, Sensor
+from pilotsim.plant import ControlledElement, parse_controlled_element
+
+GROUP = "pilotsim.effects"
+
+
+@dataclass(frozen=True)
+class EffectContext:
+    """What an effect may need: the controlled element and stick gain, and the size of u."""
+
+    controlled_element: ControlledElement = parse_controlled_element("4/s^2")
+    stick_gain: float = 0.2865
+    u_peak: float | None = None  # max |u| of the data to be explained, where known
+
+
+@runtime_checkable
+class Effect(Protocol):
+    name: ClassVar[str]
+    description: ClassVar[str]
+    needs: ClassVar[tuple[str, ...]]  # signals the effect reads besides those of the model
+
+    def parameters(self, context: EffectContext) -> tuple[Parameter, ...]:
+        """Its parameters; ``Parameter.value`` is the nominal value used for simulation."""
+        ...
+
+    def neutral(self, context: EffectContext) -> dict[str, float]:
+        """Parameter values at which the extended model equals the base model."""
+        ...
+
+    def unsuitable(self, model: PilotModel) -> str | None:
+        """Why it cannot extend ``model`` (it is there already, ...), or None."""
+        ...
+
+    def extend(self, model: PilotModel, context: EffectContext) -> PilotModel:
+        ...
+
+
+def _visual(model: PilotModel) -> Channel | None:
+    return next((ch for ch in model.channels if ch.input == "e"), None)
+
+
+def _with(model: PilotModel, effect: str, params: tuple[Parameter, ...], **changes) -> PilotModel:
+    taken = set(model.names) & {p.name for p in params}
+    if taken:
+        raise PilotsimError(f"effect {effect!r}: model {model.name!r} already has parameter(s) {sorted(taken)}")
+    return dataclasses.replace(model, name=f"{model.name}+{effect}", parameters=model.parameters + params,
+                               effects=model.effects + (effect,), **changes)
+
+
+class TargetFeedforward:
+    """Pursuit/precognitive feedforward from the target: K_ff H_c^{-1}/K_du, a second-order low-pass
+    at omega_ff, a delay tau_ff (and the shared neuromuscular dynamics)."""
+
+    name = "target_feedforward"
+    description = "feedforward from ft through the inverse controlled element"
+    needs = ("ft",)
+
+    def parameters(self, context):
+        return (Parameter("K_ff", 0.8, 0.0, 1.5, "-", "feedforward gain (1: the exact inverse)"),
+                Parameter("omega_ff", 8.0, 2.0, 40.0, "rad/s", "feedforward low-pass frequency"),
+                Parameter("tau_ff", 0.15, 0.0, 1.0, "s", "feedforward delay"))
+
+    def neutral(self, context):
+        return {"K_ff": 0.0, "omega_ff": 8.0, "tau_ff": 0.15}
+
+    def unsuitable(self, model):
+        return "the model has a feedforward channel already" if any(ch.input == "ft" for ch in model.channels) else None
+
+    def extend(self, model, context):
+        ce = context.controlled_element
+        excess = len(ce.den) - len(ce.num)
+        if excess > 2:
+            raise PilotsimError(f"target_feedforward: the inverse of {ce.expression!r} (relative degree {excess}) "
+                                "is too improper for a second-order low-pass")
+        inverse = Sensor(f"inverse {ce.expression}", tuple(ce.den), tuple(np.asarray(ce.num) * context.stick_gain))
+        ch = Channel("ft", "K_ff", "tau_ff", sensor=inverse, lowpass="omega_ff")
+        return _with(model, self.name, self.parameters(context), channels=model.channels + (ch,))
+
+
+class MotionFeedback:
+    """The pool2011 motion channel, -s^2 H_scc K_pm e^{-tau_m s} H_nm on x, added to a visual-only model."""
+
+    name = "motion_feedback"
+    description = "vestibular feedback of attitude x (pool2011's motion channel)"
+    needs = ("x",)
+
+    def parameters(self, context):
+        return (Parameter("K_pm", 4.0, 0.0, 10.0, "-", "motion gain"),
+                Parameter("tau_m", 0.2, 0.0, 1.0, "s", "motion time delay"))
+
+    def neutral(self, context):
+        return {"K_pm": 0.0, "tau_m": 0.2}
+
+    def unsuitable(self, model):
+        return "the model has a motion channel already" if any(ch.input == "x" for ch in model.channels) else None
+
+    def extend(self, model, context):
+        return _with(model, self.name, self.parameters(context), channels=model.channels + (MOTION,))
+
+
+class _VisualTerm:
+    param: ClassVar[Parameter]
+    slot: ClassVar[str]
+
+    def parameters(self, context):
+        return (self.param,)
+
+    def neutral(self, context):
+        return {self.param.name: 0.0}
+
+    def unsuitable(self, model):
+        ch = _visual(model)
+        if ch is None:
+            return "the model has no visual channel"
+        if getattr(ch, self.slot):
+            return f"the visual channel has a {self.slot} already"
+        if self.param.name in model.names:
+            return f"the model has {self.param.name} already"
+        return None
+
+    def extend(self, model, context):
+        ch = _visual(model)
+        new = dataclasses.replace(ch, **{self.slot: self.param.name})
+        channels = tuple(new if c is ch else c for c in model.channels)
+        return _with(model, self.name, self.parameters(context), channels=channels)
+
+
+class VisualLead(_VisualTerm):
+    """A lead term (1 + T_L s) in the visual equalization."""
+
+    name = "visual_lead"
+    description = "visual lead (1 + T_L s)"
+    needs = ()
+    param = Parameter("T_L", 0.4, 0.0, 5.0, "s", "visual lead time constant")
+    slot = "lead"
+
+
+class VisualLag(_VisualTerm):
+    """A lag term 1/(1 + T_I s) in the visual equalization."""
+
+    name = "visual_lag"
+    description = "visual lag 1/(1 + T_I s)"
+    needs = ()
+    param = Parameter("T_I", 1.0, 0.0, 10.0, "s", "visual lag time constant")
+    slot = "lag"
+
+
+class GainDrift:
+    """The visual gain changing linearly over the run: K_pv (1 + K_drift (t - t_mid)/T_window)."""
+
+    name = "gain_drift"
+    description = "visual gain drifting linearly over the measurement window"
+    needs = ()
+
+    def parameters(self, context):
+        return (Parameter("K_drift", 0.4, -0.9, 0.9, "-", "change of the visual gain over the window, fraction"),)
+
+    def neutral(self, context):
+        return {"K_drift": 0.0}
+
+    def unsuitable(self, model):
+        if _visual(model) is None:
+            return "the model has no visual channel"
+        return "the model drifts already" if model.drift else None
+
+    def extend(self, model, context):
+        return _with(model, self.name, self.parameters(context), drift="K_drift")
+
+
+class ControlSaturation:
+    """The control output clipped at +-u_max."""
+
+    name = "control_saturation"
+    description = "control output clipped at a limit"
+    needs = ()
+
+    def parameters(self, context):
+        peak = context.u_peak
+        if peak is None or not peak > 0:
+            return (Parameter("u_max", 0.03, 1e-6, 1e3, "as u", "control limit"),)
+        return (Parameter("u_max", 0.7 * peak, 0.05 * peak, 2.0 * peak, "as u", "control limit"),)
+
+    def neutral(self, context):
+        return {"u_max": self.parameters(context)[0].upper}
+
+    def unsuitable(self, model):
+        return "the model saturates already" if model.saturation else None
+
+    def extend(self, model, context):
+        return _with(model, self.name, self.parameters(context), saturation="u_max")
+
+
+def _check_effect(obj) -> str | None:
+    if not isinstance(obj, type):
+        return "is not a class"
+    for attr in ("name", "parameters", "neutral", "unsuitable", "extend"):
+        if not hasattr(obj, attr):
+            return f"does not define {attr!r}"
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def discover() -> tuple[dict[str, PluginInfo], tuple[PluginProblem, ...]]:
+    plugins, problems = load_group(GROUP, _check_effect)
+    return plugins, tuple(problems)
+
+
+def get_effect(name: str) -> Effect:
+    plugins, problems = discover()
+    if name in plugins:
+        return plugins[name].cls()
+    for p in problems:
+        if p.name == name:
+            raise PilotsimError(f"effect {name!r} is unusable: {p.reason}")
+    raise PilotsimError(f"unknown effect {name!r} (available: {', '.join(sorted(plugins)) or 'none'})")
+
+
+def extend_model(model: PilotModel, names: list[str], context: EffectContext) -> PilotModel:
+    for n in names:
+        eff = get_effect(n)
+        why = eff.unsuitable(model)
+        if why:
+            raise PilotsimError(f"effect {n!r} cannot extend model {model.name!r}: {why}")
+        model = eff.extend(model, context)
+    return model
