@@ -1,0 +1,215 @@
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pilotsim.cli import cli
+from pilotsim.errors import PilotsimError
+from pilotsim.store import Store
+from pilotsim.sweep import SweepConfig, condition_name, parse_condition, parse_ramps, run_sweep, seeds_for
+
+SMALL = dict(conditions=["MS", "R3.0"], realizations=3)
+
+
+def rows_of(path):
+    with Store.open(path) as s:
+        return {(r["condition"], r["realization"]): r for r in s.rows()}
+
+
+def same_numbers(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        for field in ("estimates", "std_errors", "cost", "vaf", "seed"):
+            assert a[k][field] == b[k][field], (k, field)
+
+
+def test_condition_names_and_parsing():
+    assert [condition_name(r) for r in parse_ramps("0.5,1,3,10,inf")] == ["R0.5", "R1.0", "R3.0", "R10.0", "Rinf"]
+    assert SweepConfig().condition_specs().keys() == {"NO", "MS", "R0.5", "R1.0", "R3.0", "R10.0", "Rinf"}
+    assert parse_condition("r3")[0] == "R3.0" and parse_condition("Rinf")[2] == float("inf")
+    for bad in ("XX", "R-1", "Rabc", ""):
+        with pytest.raises(PilotsimError, match="unknown condition"):
+            parse_condition(bad)
+    for bad, msg in (("-1", "must be positive"), ("abc", "not a number"), ("0", "must be positive")):
+        with pytest.raises(PilotsimError, match=msg):
+            parse_ramps(bad)
+
+
+def test_seeds_depend_on_sweep_seed_and_realization_only():
+    assert seeds_for(0, 3) == seeds_for(0, 3)
+    assert seeds_for(0, 3) != seeds_for(0, 4) and seeds_for(0, 3) != seeds_for(1, 3)
+
+
+@pytest.fixture(scope="module")
+def reference_store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ref") / "ref.sqlite"
+    run_sweep(SweepConfig(**SMALL), path, workers=1)
+    return path
+
+
+def test_bit_identical_for_any_number_of_workers(reference_store, tmp_path):
+    run_sweep(SweepConfig(**SMALL), tmp_path / "w2.sqlite", workers=2)
+    same_numbers(rows_of(reference_store), rows_of(tmp_path / "w2.sqlite"))
+
+
+def test_dask_local_cluster_gives_identical_results(reference_store, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_sweep(SweepConfig(**SMALL), tmp_path / "dask.sqlite", scheduler=cluster.scheduler_address)
+    same_numbers(rows_of(reference_store), rows_of(tmp_path / "dask.sqlite"))
+
+
+def test_resume_runs_only_what_is_missing(reference_store, tmp_path):
+    path = tmp_path / "grow.sqlite"
+    first = run_sweep(SweepConfig(conditions=["MS"], realizations=2), path, workers=1)
+    assert first.ran == 2
+    second = run_sweep(SweepConfig(**SMALL), path, workers=1)
+    assert (second.already_done, second.ran) == (2, 4)
+    same_numbers(rows_of(reference_store), rows_of(path))
+
+
+def test_other_configuration_is_refused_unless_new(reference_store, tmp_path):
+    path = tmp_path / "s.sqlite"
+    run_sweep(SweepConfig(**SMALL), path, workers=1)
+    with pytest.raises(PilotsimError, match="another configuration \\(differs in: seed\\)"):
+        run_sweep(SweepConfig(**SMALL, seed=5), path, workers=1)
+    summary = run_sweep(SweepConfig(conditions=["MS"], realizations=1, seed=5), path, workers=1, new=True)
+    assert summary.ran == 1 and len(rows_of(path)) == 1
+
+
+def test_not_a_store_is_refused_and_left_alone(tmp_path):
+    text = tmp_path / "notes.sqlite"
+    text.write_text("hello")
+    other = tmp_path / "other.sqlite"
+    conn = sqlite3.connect(other)
+    conn.execute("CREATE TABLE t (a)")
+    conn.commit()
+    conn.close()
+    before = other.read_bytes()
+    for p in (text, other):
+        with pytest.raises(PilotsimError, match="not a pilotsim results store"):
+            run_sweep(SweepConfig(**SMALL), p, workers=1)
+    assert text.read_text() == "hello" and other.read_bytes() == before
+
+
+def _cli_sweep(store: Path, extra=()):
+    return [sys.executable, "-m", "pilotsim.cli", "sweep", "--conditions", "MS,R3.0", "--realizations", "6",
+            "--workers", "1", "--store", str(store), *extra]
+
+
+def _wait_for_rows(store: Path, n: int, proc, timeout: float = 60.0) -> int:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if store.exists():
+            try:
+                with sqlite3.connect(store) as conn:
+                    k = conn.execute("SELECT COUNT(*) FROM results").fetchone()[0]
+                if k >= n:
+                    return k
+            except sqlite3.OperationalError:
+                pass
+        if proc.poll() is not None:
+            raise AssertionError("the sweep ended before it could be killed")
+        time.sleep(0.05)
+    raise AssertionError("no rows appeared")
+
+
+@pytest.mark.parametrize("how", ["kill9", "ctrl-c"])
+def test_killed_sweep_resumes_to_the_same_numbers(tmp_path, how):
+    full = tmp_path / "full.sqlite"
+    assert subprocess.run(_cli_sweep(full), capture_output=True).returncode == 0
+    store = tmp_path / "killed.sqlite"
+    proc = subprocess.Popen(_cli_sweep(store), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_rows(store, 3, proc)
+    if how == "kill9":
+        proc.kill()
+        proc.wait()
+    else:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, err
+        assert b"interrupted" in err and b"run the same command again" in err
+    with sqlite3.connect(store) as conn:
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        kept = conn.execute("SELECT COUNT(*) FROM results").fetchone()[0]
+    assert 3 <= kept < 12
+    resumed = subprocess.run(_cli_sweep(store), capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{kept} already there" in resumed.stdout
+    same_numbers(rows_of(full), rows_of(store))
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--ramps", "-1"], "rate -1 must be positive"),
+    (["--ramps", "abc"], "'abc' is not a number"),
+    (["--realizations", "0"], "realizations"),
+    (["--conditions", "NO,XX"], "unknown condition 'XX'"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    (["--workers", "0"], "--workers must be at least 1"),
+])
+def test_sweep_bad_input(tmp_path, args, message):
+    store = tmp_path / "s.sqlite"
+    result = CliRunner().invoke(cli, ["sweep", *args, "--store", str(store)])
+    assert result.exit_code in (1, 2)
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
+    assert len(errors) == 1 and message in errors[0], result.output
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- report -------------------------------------------------------------------------------------
+def test_report_json_matches_a_direct_computation(reference_store):
+    from statsmodels.stats.diagnostic import lilliefors
+
+    result = CliRunner().invoke(cli, ["report", str(reference_store), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)["conditions"]
+    assert list(summary) == ["MS", "R3.0"]
+    rows = rows_of(reference_store)
+    k_pm = np.array([rows[("R3.0", r)]["estimates"]["K_pm"] for r in range(3)])
+    s = summary["R3.0"]["K_pm"]
+    assert s["n"] == 3 and s["mean"] == pytest.approx(k_pm.mean())
+    assert s["bias_pct"] == pytest.approx(100 * (k_pm.mean() - 4.0) / 4.0)
+    assert s["std_pct"] == pytest.approx(100 * k_pm.std(ddof=1) / 4.0)
+    assert s["lilliefors_D"] is None  # fewer than 5 values: no test
+    x = np.random.default_rng(0).normal(size=50)
+    from pilotsim.stats import parameter_summary
+
+    d, p = lilliefors(x, dist="norm", pvalmethod="table")
+    got = parameter_summary(x, 1.0)
+    assert got["lilliefors_D"] == pytest.approx(d) and got["lilliefors_p"] == pytest.approx(p)
+
+
+def test_lilliefors_tells_normal_from_skewed():
+    from pilotsim.stats import parameter_summary
+
+    rng = np.random.default_rng(1)
+    assert parameter_summary(rng.normal(1, 0.1, 100), 1.0)["normal"] is True
+    assert parameter_summary(rng.exponential(1, 100), 1.0)["normal"] is False
+
+
+def test_report_html(reference_store, tmp_path):
+    out = tmp_path / "report"
+    result = CliRunner().invoke(cli, ["report", str(reference_store), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    html = (out / "index.html").read_text()
+    assert html.count("data:image/png;base64,") >= 11  # 7 histograms, bias/spread, spectra, bands, traces
+    for name in ("hist_K_pv", "bias_spread", "forcing_magnitudes", "band_power", "traces_MS"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 1000
+    lines = (out / "summary.csv").read_text().splitlines()
+    assert lines[0].startswith("condition,parameter,true") and len(lines) == 1 + 2 * 7
+
+
+def test_report_bad_input(tmp_path):
+    (tmp_path / "x.sqlite").write_text("no")
+    for args, msg in ((["report", str(tmp_path / "x.sqlite")], "not a pilotsim results store"),
+                      (["report", str(tmp_path / "missing.sqlite")], "no such store")):
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == 1 and msg in result.output
