@@ -315,6 +315,67 @@ def _print_summary(summary: dict) -> None:
     Console().print(table)
 
 
+@cli.command()
+@click.argument("data", type=click.Path(dir_okay=False))
+@click.option("--model", default="pool2011", show_default=True, help="Base pilot model.")
+@click.option("--effects", metavar="LIST", help="Candidate effects, comma-separated (default: all that apply).")
+@click.option("--alpha", type=float, default=0.01, show_default=True, help="Significance level (corrected).")
+@click.option("--max-steps", type=int, default=3, show_default=True, help="Effects added at most.")
+@click.option("--window", type=float, help="Measurement window, s (default: the file's metadata, else all).")
+@click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
+@click.option("--controlled-element", metavar="EXPR", help="H_c(s) if the file's metadata lack it (default 4/s^2).")
+@click.option("--stick-gain", type=float, help="K_du if the file's metadata lack it (default 0.2865).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the diagnosis as one JSON object.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write an HTML report here.")
+@_errors
+def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_element, stick_gain, seed, as_json,
+             out_dir) -> None:
+    """Find what a model misses in measured data, add it, and show the gap shrink."""
+    from pilotsim.diagnose import diagnose as run
+    from pilotsim.io import read_record
+
+    if not 0 < alpha < 1:
+        raise click.UsageError(f"--alpha must be between 0 and 1 (exclusive), got {alpha:g}")
+    if max_steps < 0:
+        raise click.UsageError("--max-steps must be 0 or more")
+    names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
+    record = read_record(data, group=group)
+    result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
+                 file=str(data))
+    if as_json:
+        click.echo(json.dumps(result.to_json()))
+    else:
+        _print_diagnosis(result)
+    if out_dir:
+        from pilotsim.diagnose.report import write_diagnosis_report
+
+        path = write_diagnosis_report(result, out_dir)
+        if not as_json:
+            click.echo(f"wrote {path}")
+
+
+def _print_diagnosis(d) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for st in d.steps:
+        title = f"{st['model']}: VAF {st['vaf']:.2f} %, cost {st['cost']:.4g}, BIC {st['bic']:.1f}"
+        if not st["candidates"]:
+            console.print(title)
+            continue
+        table = Table(title=title, title_justify="left")
+        for col in ("candidate", "statistic", "df", "p (corrected)", "VAF with it"):
+            table.add_column(col, justify="left" if col == "candidate" else "right")
+        for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
+            table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["df"]), f"{c['p_adjusted']:.3g}",
+                          f"{c['vaf']:.2f}")
+        console.print(table)
+    named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
+    console.print(f"named: {named}; final model {d.final_model}")
+
+
 def _not_yet(name: str, issue: str):
     @cli.command(name=name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
                  help=f"Not implemented yet ({issue}).")
@@ -324,7 +385,6 @@ def _not_yet(name: str, issue: str):
     return cmd
 
 
-_not_yet("diagnose", "model diagnosis is planned, issue 5")
 
 
 def main() -> None:

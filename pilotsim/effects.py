@@ -171,7 +171,7 @@ class GainDrift:
     needs = ()
 
     def parameters(self, context):
-        return (Parameter("K_drift", 0.4, -0.9, 0.9, "-", "change of the visual gain over the window, fraction"),)
+        return (Parameter("K_drift", 0.6, -0.9, 0.9, "-", "change of the visual gain over the window, fraction"),)
 
     def neutral(self, context):
         return {"K_drift": 0.0}

@@ -28,6 +28,7 @@ from pilotsim.plant import ControlledElement, parse_controlled_element
 from pilotsim.records import DataRecord, RunConfig
 
 REMNANT_ORDER = 4
+SATURATION_DEFAULT = 0.5  # u_max as a share of the linear run's peak |u| where none is given
 # The impulse response of n -> u beyond half the FFT buffer is either a slow causal tail (a loop too
 # lightly damped for the record) or the anti-causal image of an unstable pole; a stable loop leaves
 # only band-limiting leakage there (about 3e-5 of the peak for the paper's loop).
@@ -148,7 +149,7 @@ def simulate(config: RunConfig) -> DataRecord:
 
     LTI models are solved exactly in the frequency domain. Models with a gain drift or a saturation
     run in :mod:`pilotsim.nonlinear`; their remnant gain is calibrated on the same model without the
-    nonlinearity (drift 0, no limit), and ``u_max`` defaults to 70 % of that run's peak |u|.
+    nonlinearity (drift 0, no limit), and ``u_max`` defaults to 50 % of that run's peak |u|.
     """
     ce = parse_controlled_element(config.controlled_element)
     model = build_model(config, ce)
@@ -175,7 +176,7 @@ def simulate(config: RunConfig) -> DataRecord:
         from pilotsim.nonlinear import OVERSAMPLE, simulate_blocks
 
         if model.saturation and model.saturation not in config.params:
-            theta[model.index[model.saturation]] = 0.7 * float(np.max(np.abs(res.u[-nw:])))
+            theta[model.index[model.saturation]] = SATURATION_DEFAULT * float(np.max(np.abs(res.u[-nw:])))
         t_fine = np.arange(n * OVERSAMPLE) / (config.fs * OVERSAMPLE)
         out = simulate_blocks(model, theta, ce, config.stick_gain, target.signal(t_fine, ctx),
                               disturbance.signal(t_fine, ctx), np.interp(t_fine, t, res.n), config.fs, nw)

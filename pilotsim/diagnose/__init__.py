@@ -1,0 +1,194 @@
+"""``pilotsim diagnose``: find where a model and measured data disagree, name the missing effect,
+add it, and show the gap shrink.
+
+Each step fits the current model, measures the discrepancy (:mod:`pilotsim.diagnose.discrepancy`),
+and scores every candidate effect by refitting the extended model:
+
+    LR = N log(J_base / J_extended)
+
+a likelihood-ratio statistic that is chi^2(k) for white residuals (k: the effect's parameters). The
+remnant is coloured, which inflates LR by the ratio of the true (robust) to the white-residual
+variance of the added parameters, so the statistic used is
+
+    S = LR * mean_i (se_CRB,i / se_robust,i)^2
+
+(the robust Wald statistic's scale), with p = P(chi^2_k > S), Bonferroni-corrected for the number of
+candidates. Effect parameters keep their physical bounds: a fit that improves only by leaving them
+cannot be found. Of the effects whose corrected p is below ``alpha``, the one with the largest BIC
+improvement (LR - k log N) is added, and the loop repeats until nothing is significant or
+``max_steps`` is reached. The colour scale is capped at 1: it corrects for colour, it never inflates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from pilotsim.diagnose.discrepancy import measure
+from pilotsim.effects import EffectContext, discover, get_effect
+from pilotsim.errors import PilotsimError
+from pilotsim.identify.fast import fit_fast, refine
+from pilotsim.identify.problem import Problem
+from pilotsim.models import PilotModel, get_model
+from pilotsim.plant import parse_controlled_element
+from pilotsim.records import DataRecord
+
+
+@dataclass
+class Fit:
+    model: PilotModel
+    problem: Problem
+    theta: np.ndarray
+    cost: float
+
+    def summary(self) -> dict[str, Any]:
+        p = self.problem
+        return {"model": self.model.name, "parameters": self.model.as_dict(self.theta), "cost": self.cost,
+                "vaf": p.vaf(self.theta), "bic": p.bic(self.cost, len(self.model.names))}
+
+
+@dataclass
+class Diagnosis:
+    file: str
+    base_model: str
+    final_model: str
+    named_effects: list[str]
+    steps: list[dict[str, Any]]
+    fits: list[Fit] = field(default_factory=list, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"file": self.file, "base_model": self.base_model, "final_model": self.final_model,
+                "named_effects": self.named_effects, "steps": self.steps}
+
+
+def context_for(record: DataRecord, controlled_element: str | None, stick_gain: float | None,
+                problem: Problem | None = None) -> EffectContext:
+    expr = controlled_element or record.metadata.get("controlled_element") or "4/s^2"
+    gain = stick_gain if stick_gain is not None else float(record.metadata.get("stick_gain", 0.2865))
+    peak = float(np.max(np.abs(problem.u))) if problem is not None else None
+    return EffectContext(parse_controlled_element(str(expr)), gain, peak)
+
+
+def fit(model: PilotModel, record: DataRecord, window, starts: list[np.ndarray], seed: int, initial: str) -> Fit:
+    """Fit ``model``: the global fast search where it is linear, plus local solves from ``starts``."""
+    problem = Problem(record, model, window, initial)
+    best_theta, best_cost = None, math.inf
+    if model.is_linear:
+        theta, _ = fit_fast(problem, seed)
+        best_theta, best_cost = theta, float(problem.cost(theta))
+    for start in starts:
+        res = refine(problem, np.clip(start, model.lower, model.upper), max_nfev=60)
+        c = float(np.mean(res.fun**2))
+        if c < best_cost:
+            best_theta, best_cost = res.x, c
+    return Fit(model, problem, best_theta, best_cost)
+
+
+def _starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext) -> list[np.ndarray]:
+    """Warm starts: the base fit with the effect neutral, and with the effect at a few typical values."""
+    values = base.model.as_dict(base.theta)
+    neutral = effect.neutral(ctx)
+    out = []
+    trials = [neutral]
+    for p in effect.parameters(ctx):
+        for frac in (0.25, 0.75):
+            trials.append({**neutral, p.name: p.lower + frac * (p.upper - p.lower)})
+    for trial in trials:
+        th = extended.nominal.copy()
+        for k, v in {**values, **trial}.items():
+            th[extended.index[k]] = v
+        out.append(th)
+    return out
+
+
+def score(base: Fit, ext: Fit, effect_params: list[str], n_candidates: int) -> dict[str, Any]:
+    n = base.problem.nw
+    lr = max(n * math.log(base.cost / ext.cost), 0.0) if ext.cost > 0 else math.inf
+    idx = [ext.model.index[p] for p in effect_params]
+    crb, _ = ext.problem.standard_errors(ext.theta)
+    robust = ext.problem.robust_standard_errors(ext.theta)
+    ratios = [(crb[i] / robust[i]) ** 2 for i in idx
+              if np.isfinite(crb[i]) and np.isfinite(robust[i]) and robust[i] > 0]
+    scale = float(np.mean(ratios)) if ratios else 0.0
+    stat = lr * min(scale, 1.0)  # colour only ever widens the spread in these data; never inflate
+    k = len(effect_params)
+    p = float(stats.chi2.sf(stat, k))
+    return {"statistic": stat, "p_value": p, "p_adjusted": min(1.0, p * n_candidates), "lr": lr,
+            "bic_gain": lr - k * math.log(n), "colour_scale": scale, "df": k, "vaf": ext.problem.vaf(ext.theta),
+            "cost": ext.cost}
+
+
+def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str] | None) -> list[str]:
+    names = requested if requested else sorted(discover()[0])
+    out = []
+    for name in names:
+        eff = get_effect(name)
+        missing = [s for s in getattr(eff, "needs", ()) if not record.has(s)]
+        if missing:
+            if requested:
+                raise PilotsimError(f"effect {name!r} needs signal(s) {', '.join(missing)}, which the data lack")
+            continue
+        if "ft" in getattr(eff, "needs", ()) and not np.any(record.ft):
+            if requested:
+                raise PilotsimError(f"effect {name!r} needs a target signal, and ft is zero throughout")
+            continue
+        why = eff.unsuitable(model)
+        if why:
+            if requested:
+                raise PilotsimError(f"effect {name!r} cannot extend model {model.name!r}: {why}")
+            continue
+        out.append(name)
+    return out
+
+
+def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effects: list[str] | None = None,
+             alpha: float = 0.01, max_steps: int = 3, window: float | None = None, seed: int = 0,
+             initial: str = "auto", controlled_element: str | None = None, stick_gain: float | None = None,
+             file: str = "", progress=None) -> Diagnosis:
+    if not (0 < alpha < 1):
+        raise PilotsimError(f"alpha must be between 0 and 1 (exclusive), got {alpha:g}")
+    if max_steps < 0:
+        raise PilotsimError("max_steps must be 0 or more")
+    model = get_model(base_model) if isinstance(base_model, str) else base_model
+    for name in effects or []:
+        get_effect(name)  # unknown names fail before any fitting
+    current = fit(model, record, window, [], seed, initial)
+    ctx = context_for(record, controlled_element, stick_gain, current.problem)
+    named: list[str] = []
+    steps: list[dict[str, Any]] = []
+    fits = [current]
+    for step in range(max_steps + 1):
+        entry = {**current.summary(), "added_effect": named[-1] if named else None,
+                 "discrepancy": measure(current.problem, current.theta), "candidates": []}
+        steps.append(entry)
+        if step == max_steps:
+            break
+        names = candidate_effects(current.model, record, effects if step == 0 else
+                                  [e for e in (effects or []) if e not in named] or None)
+        names = [n for n in names if n not in named]
+        if not names:
+            break
+        results = []
+        for i, name in enumerate(names):
+            eff = get_effect(name)
+            ext_model = eff.extend(current.model, ctx)
+            ext = fit(ext_model, record, window, _starts(current, ext_model, eff, ctx), seed, initial)
+            sc = score(current, ext, [p.name for p in eff.parameters(ctx)], len(names))
+            results.append((sc, name, ext))
+            if progress:
+                progress(step, i + 1, len(names))
+        entry["candidates"] = [{"effect": n, **{k: v for k, v in sc.items()}} for sc, n, _ in results]
+        significant = [item for item in results if item[0]["p_adjusted"] < alpha]
+        if not significant:
+            break
+        # Significance comes from the colour-corrected statistic; among the significant effects the
+        # one that explains the data best is named: the largest BIC improvement LR - k log N.
+        sc, name, ext = max(significant, key=lambda item: item[0]["bic_gain"])
+        named.append(name)
+        current = ext
+        fits.append(ext)
+    return Diagnosis(file, model.name, current.model.name, named, steps, fits)
