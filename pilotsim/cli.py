@@ -325,12 +325,15 @@ def _print_summary(summary: dict) -> None:
 @click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
 @click.option("--controlled-element", metavar="EXPR", help="H_c(s) if the file's metadata lack it (default 4/s^2).")
 @click.option("--stick-gain", type=float, help="K_du if the file's metadata lack it (default 0.2865).")
+@click.option("--validate", "validate", type=click.Path(dir_okay=False),
+              help="Also evaluate every step's model, without refitting, on this run.")
+@click.option("--validate-group", metavar="NAME", help="Struct for the --validate file.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnosis as one JSON object.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write an HTML report here.")
 @_errors
-def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_element, stick_gain, seed, as_json,
-             out_dir) -> None:
+def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_element, stick_gain, validate,
+             validate_group, seed, as_json, out_dir) -> None:
     """Find what a model misses in measured data, add it, and show the gap shrink."""
     from pilotsim.diagnose import diagnose as run
     from pilotsim.io import read_record
@@ -341,8 +344,11 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
         raise click.UsageError("--max-steps must be 0 or more")
     names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
     record = read_record(data, group=group)
+    other = read_record(validate, group=validate_group) if validate else None
     result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
                  file=str(data))
+    if other is not None:
+        result.validate(other, file=str(validate))
     if as_json:
         click.echo(json.dumps(result.to_json()))
     else:
@@ -374,6 +380,8 @@ def _print_diagnosis(d) -> None:
         console.print(table)
     named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
     console.print(f"named: {named}; final model {d.final_model}")
+    for v in d.validation or []:
+        console.print(f"validation on {v['file']}: {v['model']} VAF {v['vaf']:.2f} %")
 
 
 def _not_yet(name: str, issue: str):

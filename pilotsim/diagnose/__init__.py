@@ -60,9 +60,24 @@ class Diagnosis:
     steps: list[dict[str, Any]]
     fits: list[Fit] = field(default_factory=list, repr=False)
 
+    validation: list[dict[str, Any]] | None = None
+
     def to_json(self) -> dict[str, Any]:
-        return {"file": self.file, "base_model": self.base_model, "final_model": self.final_model,
-                "named_effects": self.named_effects, "steps": self.steps}
+        out = {"file": self.file, "base_model": self.base_model, "final_model": self.final_model,
+               "named_effects": self.named_effects, "steps": self.steps}
+        if self.validation is not None:
+            out["validation"] = self.validation
+        return out
+
+    def validate(self, record: DataRecord, window: float | None = None, file: str = "") -> list[dict[str, Any]]:
+        """Each step's fitted model on another run, without refitting: does the extension carry over?"""
+        out = []
+        for f in self.fits:
+            problem = Problem(record, f.model, window, f.problem.initial if window is None else "auto")
+            out.append({"file": file, "model": f.model.name, "vaf": problem.vaf(f.theta),
+                        "cost": float(problem.cost(f.theta))})
+        self.validation = out
+        return out
 
 
 def context_for(record: DataRecord, controlled_element: str | None, stick_gain: float | None,
