@@ -384,17 +384,6 @@ def _print_diagnosis(d) -> None:
         console.print(f"validation on {v['file']}: {v['model']} VAF {v['vaf']:.2f} %")
 
 
-def _not_yet(name: str, issue: str):
-    @cli.command(name=name, context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
-                 help=f"Not implemented yet ({issue}).")
-    def cmd() -> None:
-        raise click.ClickException(f"'pilotsim {name}' is not implemented yet ({issue})")
-
-    return cmd
-
-
-
-
 def main() -> None:
     cli(prog_name="pilotsim")
 

@@ -108,12 +108,6 @@ def test_bad_input_one_line_no_file(runner, tmp_path, args, message):
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("cmd", ["diagnose"])
-def test_unbuilt_commands_say_so(runner, cmd):
-    result = runner.invoke(cli, [cmd])
-    assert result.exit_code == 1 and "not implemented yet" in result.output
-
-
 # -- identify -------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
