@@ -15,7 +15,7 @@ from typing import ClassVar, Protocol, runtime_checkable
 import numpy as np
 
 from pilotsim.errors import PilotsimError
-from pilotsim.forcing.registry import PluginInfo, PluginProblem, load_group
+from pilotsim.forcing.registry import PluginInfo, PluginProblem, class_check, load_group, lookup
 from pilotsim.models import MOTION, Channel, Parameter, PilotModel, Sensor
 from pilotsim.plant import ControlledElement, parse_controlled_element
 
@@ -208,29 +208,15 @@ class ControlSaturation:
         return _with(model, self.name, self.parameters(context), saturation="u_max")
 
 
-def _check_effect(obj) -> str | None:
-    if not isinstance(obj, type):
-        return "is not a class"
-    for attr in ("name", "parameters", "neutral", "unsuitable", "extend"):
-        if not hasattr(obj, attr):
-            return f"does not define {attr!r}"
-    return None
-
-
 @functools.lru_cache(maxsize=None)
 def discover() -> tuple[dict[str, PluginInfo], tuple[PluginProblem, ...]]:
-    plugins, problems = load_group(GROUP, _check_effect)
+    """All effect plugins, and the problems met loading them (cached per process)."""
+    plugins, problems = load_group(GROUP, class_check("name", "parameters", "neutral", "unsuitable", "extend"))
     return plugins, tuple(problems)
 
 
 def get_effect(name: str) -> Effect:
-    plugins, problems = discover()
-    if name in plugins:
-        return plugins[name].cls()
-    for p in problems:
-        if p.name == name:
-            raise PilotsimError(f"effect {name!r} is unusable: {p.reason}")
-    raise PilotsimError(f"unknown effect {name!r} (available: {', '.join(sorted(plugins)) or 'none'})")
+    return lookup(*discover(), name, "effect")()
 
 
 def extend_model(model: PilotModel, names: list[str], context: EffectContext) -> PilotModel:

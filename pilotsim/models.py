@@ -12,7 +12,7 @@ exact (not Pade) delays. Parameter vectors ``theta`` are arrays whose last axis 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
+from typing import Mapping
 
 import numpy as np
 

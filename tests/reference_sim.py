@@ -57,7 +57,6 @@ def simulate_reference(theta: dict, plant: tuple, stick_gain: float, ft_fn, fd_f
 
     def deriv(z, j2, k, frac):
         zp, zv, zm = z[:npl], z[npl:npl + nv], z[npl + nv:]
-        x = Cp @ zp
         u = Cv @ zv + Cm @ zm + n_half[j2]
         ed = delayed(e_hist, k, frac, tau_v)
         xd = delayed(x_hist, k, frac, tau_m)

@@ -77,31 +77,39 @@ def load_group(group: str, check) -> tuple[dict[str, PluginInfo], list[PluginPro
     return plugins, problems
 
 
-def _check_forcing(obj: Any) -> str | None:
-    if not isinstance(obj, type):
-        return "is not a class"
-    for attr in ("Params", "signal"):
-        if not hasattr(obj, attr):
-            return f"does not define {attr!r}"
-    return None
+def class_check(*attrs: str):
+    """A ``check`` for load_group: the object must be a class defining ``attrs``."""
+
+    def check(obj: Any) -> str | None:
+        if not isinstance(obj, type):
+            return "is not a class"
+        for attr in attrs:
+            if not hasattr(obj, attr):
+                return f"does not define {attr!r}"
+        return None
+
+    return check
+
+
+def lookup(plugins: dict[str, PluginInfo], problems, name: str, what: str) -> type:
+    """The class of plugin ``name``, or a one-line error saying why it is unusable or unknown."""
+    if name in plugins:
+        return plugins[name].cls  # type: ignore[return-value]
+    for p in problems:
+        if p.name == name:
+            raise PilotsimError(f"{what} {name!r} is unusable: {p.reason}")
+    raise PilotsimError(f"unknown {what} {name!r} (available: {', '.join(sorted(plugins)) or 'none'})")
 
 
 @functools.lru_cache(maxsize=None)
 def discover() -> tuple[dict[str, PluginInfo], tuple[PluginProblem, ...]]:
     """All forcing-function plugins, and the problems met loading them (cached per process)."""
-    plugins, problems = load_group(GROUP, _check_forcing)
+    plugins, problems = load_group(GROUP, class_check("Params", "signal"))
     return plugins, tuple(problems)
 
 
 def get_class(name: str) -> type:
-    plugins, problems = discover()
-    if name in plugins:
-        return plugins[name].cls  # type: ignore[return-value]
-    for p in problems:
-        if p.name == name:
-            raise PilotsimError(f"forcing function {name!r} is unusable: {p.reason}")
-    known = ", ".join(sorted(plugins)) or "none"
-    raise PilotsimError(f"unknown forcing function {name!r} (available: {known})")
+    return lookup(*discover(), name, "forcing function")
 
 
 def create(name: str, params: dict[str, Any] | None = None):
