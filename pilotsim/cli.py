@@ -345,8 +345,14 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
     names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
     record = read_record(data, group=group)
     other = read_record(validate, group=validate_group) if validate else None
-    result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
-                 file=str(data))
+    from rich.console import Console
+
+    with Console(stderr=True).status("fitting the base model") as status:
+        def progress(step: int, done: int, total: int) -> None:
+            status.update(f"step {step + 1}: candidate {done} of {total} fitted")
+
+        result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
+                     file=str(data), progress=progress)
     if other is not None:
         result.validate(other, file=str(validate))
     if as_json:

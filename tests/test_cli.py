@@ -174,3 +174,15 @@ def test_identify_needs_x_for_pool2011(runner, tmp_path):
     p.write_text("t,e,u\n" + "".join(f"{i / 100},{np.sin(i / 10)},{np.cos(i / 10)}\n" for i in range(500)))
     result = runner.invoke(cli, ["identify", str(p)])
     assert result.exit_code == 1 and "needs signal(s) x" in result.output and "Traceback" not in result.output
+
+
+def test_readme_documents_every_command(runner):
+    """The README's command table and the real --help list the same commands."""
+    import re
+
+    from conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    documented = set(re.findall(r"^\| `pilotsim (\w+)`", readme, re.M))
+    listed = set(cli.commands)
+    assert documented == listed, (documented, listed)
