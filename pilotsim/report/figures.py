@@ -33,11 +33,10 @@ def histograms(param: str, values: dict[str, np.ndarray], summary: dict[str, Any
     """Figs. 11-13: one histogram per condition with the true value, mean, sigma, D and p."""
     conds = list(values)
     fig, axes = plt.subplots(1, len(conds), figsize=(2.3 * len(conds), 2.6), sharey=False, squeeze=False)
-    lo = min(min(v.min() for v in values.values()), true)
-    hi = max(max(v.max() for v in values.values()), true)
-    pad = 0.05 * (hi - lo or abs(true) or 1)
     for ax, c in zip(axes[0], conds):
         s = summary[c][param]
+        lo, hi = min(values[c].min(), true), max(values[c].max(), true)  # each condition on its own axis
+        pad = 0.05 * (hi - lo or abs(true) or 1)
         ax.hist(values[c], bins=15, range=(lo - pad, hi + pad), color="#7aa6c2", edgecolor="white")
         ax.axvline(true, color="black", ls="--", lw=1, label="true")
         ax.axvline(s["mean"], color="#c0392b", lw=1.2, label="mean")
