@@ -212,3 +212,23 @@ def test_report_bad_input(tmp_path):
                       (["report", str(tmp_path / "missing.sqlite")], "no such store")):
         result = CliRunner().invoke(cli, args)
         assert result.exit_code == 1 and msg in result.output
+
+
+def test_sweep_config_file_and_empty_store(tmp_path):
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('conditions = ["R10.0"]\nrealizations = 1\nseed = 3\n[run]\nremnant_time_constant = 0.03\n')
+    store = tmp_path / "s.sqlite"
+    result = CliRunner().invoke(cli, ["sweep", "--config", str(cfg), "--store", str(store), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    with Store.open(store) as s:
+        config = s.meta("config")
+        assert config["run"]["remnant_time_constant"] == 0.03 and config["seed"] == 3
+        assert [(r["condition"], r["realization"]) for r in s.rows()] == [("R10.0", 0)]
+    empty = tmp_path / "empty.sqlite"
+    Store.for_sweep(empty, SweepConfig().model_dump(mode="json"), SweepConfig().identity()).close()
+    result = CliRunner().invoke(cli, ["report", str(empty)])
+    assert result.exit_code == 1 and "holds no results yet" in result.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text("realizations = 'many'\n")
+    result = CliRunner().invoke(cli, ["sweep", "--config", str(bad), "--store", str(tmp_path / "x.sqlite")])
+    assert result.exit_code == 1 and "realizations" in result.output and not (tmp_path / "x.sqlite").exists()
