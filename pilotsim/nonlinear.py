@@ -55,11 +55,11 @@ def simulate_blocks(model: PilotModel, theta: np.ndarray, ce: ControlledElement,
     n = ft_fine.size
     channels = []
     for ch in model.channels:
-        num, den, _ = channel_polynomials(model, ch, theta)
+        num, den, delay = channel_polynomials(model, ch, theta)
         if len(num) > len(den):
             raise PilotsimError(f"channel on {ch.input} is improper")
         b, a = _discrete(num, den, dt, "bilinear")
-        d = max(int(round(channels_delay(model, ch, theta) * fs_fine)), 1)
+        d = max(int(round(delay * fs_fine)), 1)
         channels.append((ch, b, a, d, signal.lfilter_zi(b, a) * 0.0))
     bp, ap = _discrete(np.asarray(ce.num), np.asarray(ce.den), dt, "zoh")
     zp = np.zeros(max(len(ap), len(bp)) - 1)
@@ -108,6 +108,3 @@ def simulate_blocks(model: PilotModel, theta: np.ndarray, ce: ControlledElement,
     idx = np.arange(0, n, OVERSAMPLE)
     return {"t": idx / fs_fine, "x": x[idx], "e": e[idx], "u": u[idx]}
 
-
-def channels_delay(model: PilotModel, ch: Channel, theta: np.ndarray) -> float:
-    return float(theta[model.index[ch.delay]])

@@ -14,3 +14,10 @@ def shared_data(rel: str) -> Path:
     if not p.exists():
         pytest.skip(f"shared data {rel} not present (../shared/data is only in the project workspace)")
     return p
+
+
+def assert_one_error(result, message: str) -> None:
+    """A CLI failure: non-zero exit, exactly one 'Error' line, naming ``message``, no traceback."""
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
+    assert result.exit_code in (1, 2), result.output
+    assert "Traceback" not in result.output and len(errors) == 1 and message in errors[0], result.output

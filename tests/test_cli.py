@@ -7,6 +7,7 @@ from click.testing import CliRunner
 
 from pilotsim.cli import cli
 from pilotsim.io import read_record
+from conftest import assert_one_error
 
 
 @pytest.fixture
@@ -101,10 +102,7 @@ def test_simulate_with_third_party_target(runner, tmp_path):
 def test_bad_input_one_line_no_file(runner, tmp_path, args, message):
     out = tmp_path / "out.csv"
     result = runner.invoke(cli, ["simulate", *args, "-o", str(out)])
-    assert result.exit_code in (1, 2), result.output
-    assert message in result.output, result.output
-    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
-    assert "Traceback" not in result.output and len(errors) == 1 and message in errors[0]
+    assert_one_error(result, message)
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
@@ -163,9 +161,7 @@ def test_identify_ae4320(runner):
 def test_identify_bad_input(runner, two_runs, tmp_path, args, message):
     out = tmp_path / "o.json"
     result = runner.invoke(cli, ["identify", str(two_runs / "r1.csv"), *args, "-o", str(out)])
-    assert result.exit_code in (1, 2)
-    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
-    assert len(errors) == 1 and message in errors[0], result.output
+    assert_one_error(result, message)
     assert not out.exists()
 
 

@@ -18,6 +18,7 @@ from pilotsim.nonlinear import OVERSAMPLE, simulate_blocks
 from pilotsim.plant import parse_controlled_element
 from pilotsim.records import DataRecord, ForcingSpec, RunConfig
 from pilotsim.simulate import forcing_context, simulate
+from conftest import assert_one_error
 
 R3 = ForcingSpec(name="ramp", params={"rate": 3.0})
 BUILTIN = {"target_feedforward", "motion_feedback", "visual_lead", "visual_lag", "gain_drift", "control_saturation"}
@@ -141,8 +142,7 @@ def test_cli_diagnose_bad_input(tmp_path, args, message):
     assert CliRunner().invoke(cli, ["simulate", "--duration", "20", "--measurement-window", "15",
                                     "-o", str(data)]).exit_code == 0
     r = CliRunner().invoke(cli, ["diagnose", str(data), *args])
-    errors = [ln for ln in r.output.splitlines() if ln.startswith("Error")]
-    assert r.exit_code in (1, 2) and len(errors) == 1 and message in errors[0], r.output
+    assert_one_error(r, message)
 
 
 def test_cli_effect_param_needs_effect(tmp_path):

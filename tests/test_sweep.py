@@ -14,6 +14,7 @@ from pilotsim.cli import cli
 from pilotsim.errors import PilotsimError
 from pilotsim.store import Store
 from pilotsim.sweep import SweepConfig, condition_name, parse_condition, parse_ramps, run_sweep, seeds_for
+from conftest import assert_one_error
 
 SMALL = dict(conditions=["MS", "R3.0"], realizations=3)
 
@@ -157,9 +158,7 @@ def test_killed_sweep_resumes_to_the_same_numbers(tmp_path, how):
 def test_sweep_bad_input(tmp_path, args, message):
     store = tmp_path / "s.sqlite"
     result = CliRunner().invoke(cli, ["sweep", *args, "--store", str(store)])
-    assert result.exit_code in (1, 2)
-    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
-    assert len(errors) == 1 and message in errors[0], result.output
+    assert_one_error(result, message)
     assert list(tmp_path.iterdir()) == []
 
 
