@@ -377,12 +377,16 @@ def _print_diagnosis(d) -> None:
         if not st["candidates"]:
             console.print(title)
             continue
+        fp = st.get("family_p")
+        if fp is not None:
+            title += (f"; family-wise p {fp:.3g} " + ("< alpha: something is missing" if fp < d.alpha
+                                                     else ">= alpha: nothing significant"))
         table = Table(title=title, title_justify="left")
-        for col in ("candidate", "statistic", "df", "p (corrected)", "VAF with it"):
+        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted"):
             table.add_column(col, justify="left" if col == "candidate" else "right")
         for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
-            table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["df"]), f"{c['p_adjusted']:.3g}",
-                          f"{c['vaf']:.2f}")
+            table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["probes"]), f"{c['p_value']:.3g}",
+                          f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if "vaf" in c else "-")
         console.print(table)
     named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
     console.print(f"named: {named}; final model {d.final_model}")

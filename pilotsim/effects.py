@@ -45,6 +45,10 @@ class Effect(Protocol):
         """Parameter values at which the extended model equals the base model."""
         ...
 
+    # Optional: ``probes(context) -> list[dict[str, float]]``, the points of the parameter space at
+    # which ``diagnose`` looks for the effect (see pilotsim.diagnose.signature); without it, one
+    # probe at the parameters' nominal values.
+
     def unsuitable(self, model: PilotModel) -> str | None:
         """Why it cannot extend ``model`` (it is there already, ...), or None."""
         ...
@@ -81,6 +85,11 @@ class TargetFeedforward:
     def neutral(self, context):
         return {"K_ff": 0.0, "omega_ff": 8.0, "tau_ff": 0.15}
 
+    def probes(self, context):
+        # u is linear in K_ff: one gain, a grid over the low-pass and the delay
+        return [{"K_ff": 1.0, "omega_ff": w, "tau_ff": t} for w in (3.0, 6.0, 12.0, 24.0)
+                for t in (0.0, 0.1, 0.2, 0.3, 0.45, 0.6)]
+
     def unsuitable(self, model):
         return "the model has a feedforward channel already" if any(ch.input == "ft" for ch in model.channels) else None
 
@@ -109,6 +118,9 @@ class MotionFeedback:
     def neutral(self, context):
         return {"K_pm": 0.0, "tau_m": 0.2}
 
+    def probes(self, context):
+        return [{"K_pm": 1.0, "tau_m": t} for t in (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7)]
+
     def unsuitable(self, model):
         return "the model has a motion channel already" if any(ch.input == "x" for ch in model.channels) else None
 
@@ -119,12 +131,16 @@ class MotionFeedback:
 class _VisualTerm:
     param: ClassVar[Parameter]
     slot: ClassVar[str]
+    probe_values: ClassVar[tuple[float, ...]]
 
     def parameters(self, context):
         return (self.param,)
 
     def neutral(self, context):
         return {self.param.name: 0.0}
+
+    def probes(self, context):
+        return [{self.param.name: v} for v in self.probe_values]
 
     def unsuitable(self, model):
         ch = _visual(model)
@@ -151,6 +167,7 @@ class VisualLead(_VisualTerm):
     needs = ()
     param = Parameter("T_L", 0.4, 0.0, 5.0, "s", "visual lead time constant")
     slot = "lead"
+    probe_values = (1.0,)  # u is linear in T_L
 
 
 class VisualLag(_VisualTerm):
@@ -161,6 +178,7 @@ class VisualLag(_VisualTerm):
     needs = ()
     param = Parameter("T_I", 1.0, 0.0, 10.0, "s", "visual lag time constant")
     slot = "lag"
+    probe_values = (0.3, 0.6, 1.0, 2.0, 4.0, 8.0)
 
 
 class GainDrift:
@@ -175,6 +193,9 @@ class GainDrift:
 
     def neutral(self, context):
         return {"K_drift": 0.0}
+
+    def probes(self, context):
+        return [{"K_drift": 0.5}]  # u is linear in K_drift
 
     def unsuitable(self, model):
         if _visual(model) is None:
@@ -200,6 +221,10 @@ class ControlSaturation:
 
     def neutral(self, context):
         return {"u_max": self.parameters(context)[0].upper}
+
+    def probes(self, context):
+        peak = context.u_peak if context.u_peak and context.u_peak > 0 else 0.03
+        return [{"u_max": f * peak} for f in (0.4, 0.5, 0.6, 0.7, 0.8, 0.9)]
 
     def unsuitable(self, model):
         return "the model saturates already" if model.saturation else None

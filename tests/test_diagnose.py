@@ -78,6 +78,8 @@ def test_saturation_and_drift_are_simulated():
     ("target_feedforward", RunConfig(seed=11, target=R3, effects=["target_feedforward"]), "pool2011"),
     ("control_saturation", RunConfig(seed=12, effects=["control_saturation"]), "pool2011"),
     ("visual_lead", RunConfig(seed=13, model="visual-lead"), "visual-gain"),
+    ("gain_drift", RunConfig(seed=15, effects=["gain_drift"], params={"K_drift": 0.8}), "pool2011"),
+    ("motion_feedback", RunConfig(seed=16, target=R3, model="pool2011"), "visual-lead"),
 ])
 def test_a_hidden_effect_is_named_first(name, cfg, base):
     d = diagnose(simulate(cfg), base, max_steps=1)

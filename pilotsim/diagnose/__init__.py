@@ -2,21 +2,16 @@
 add it, and show the gap shrink.
 
 Each step fits the current model, measures the discrepancy (:mod:`pilotsim.diagnose.discrepancy`),
-and scores every candidate effect by refitting the extended model:
-
-    LR = N log(J_base / J_extended)
-
-a likelihood-ratio statistic that is chi^2(k) for white residuals (k: the effect's parameters). The
-remnant is coloured, which inflates LR by the ratio of the true (robust) to the white-residual
-variance of the added parameters, so the statistic used is
-
-    S = LR * mean_i (se_CRB,i / se_robust,i)^2
-
-(the robust Wald statistic's scale), with p = P(chi^2_k > S), Bonferroni-corrected for the number of
-candidates. Effect parameters keep their physical bounds: a fit that improves only by leaving them
-cannot be found. Of the effects whose corrected p is below ``alpha``, the one with the largest BIC
-improvement (LR - k log N) is added, and the loop repeats until nothing is significant or
-``max_steps`` is reached. The colour scale is capped at 1: it corrects for colour, it never inflates.
+and tests every candidate effect along its signatures (:mod:`pilotsim.diagnose.signature`): score
+tests whose null distribution allows for the remnant's colour, for the closed loop (the directions
+are computed from the fitted model's remnant-free loop, so they do not carry the remnant that the
+measured e and x do), for parameters that exist only with the effect (a supremum over probes,
+calibrated by simulation of the joint Gaussian null) and for the number of candidates (min-p
+adjustment). When the smallest adjusted p is below ``alpha`` the model misses something, and every
+candidate is refitted as an extended model, its parameters kept within physical bounds; the one
+with the largest positive BIC improvement (LR - k log N, LR = N log(J_base / J_extended)) is
+added, and the loop repeats until nothing is significant or ``max_steps`` is reached. The
+false-alarm rate is that of the calibrated test alone.
 """
 
 from __future__ import annotations
@@ -28,6 +23,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from pilotsim.diagnose import signature
 from pilotsim.diagnose.discrepancy import measure
 from pilotsim.effects import EffectContext, discover, get_effect
 from pilotsim.errors import PilotsimError
@@ -61,10 +57,11 @@ class Diagnosis:
     fits: list[Fit] = field(default_factory=list, repr=False)
 
     validation: list[dict[str, Any]] | None = None
+    alpha: float = 0.01
 
     def to_json(self) -> dict[str, Any]:
         out = {"file": self.file, "base_model": self.base_model, "final_model": self.final_model,
-               "named_effects": self.named_effects, "steps": self.steps}
+               "named_effects": self.named_effects, "alpha": self.alpha, "steps": self.steps}
         if self.validation is not None:
             out["validation"] = self.validation
         return out
@@ -103,12 +100,14 @@ def fit(model: PilotModel, record: DataRecord, window, starts: list[np.ndarray],
     return Fit(model, problem, best_theta, best_cost)
 
 
-def _starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext) -> list[np.ndarray]:
-    """Warm starts: the base fit with the effect neutral, and with the effect at a few typical values."""
+def _starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext,
+            probe: dict[str, float] | None = None) -> list[np.ndarray]:
+    """Warm starts: the base fit with the effect neutral, at the test's best probe, and at a few
+    typical values."""
     values = base.model.as_dict(base.theta)
     neutral = effect.neutral(ctx)
     out = []
-    trials = [neutral]
+    trials = [neutral] + ([{**neutral, **probe}] if probe else [])
     for p in effect.parameters(ctx):
         for frac in (0.25, 0.75):
             trials.append({**neutral, p.name: p.lower + frac * (p.upper - p.lower)})
@@ -120,21 +119,12 @@ def _starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext) -> list
     return out
 
 
-def score(base: Fit, ext: Fit, effect_params: list[str], n_candidates: int) -> dict[str, Any]:
+def refit_score(base: Fit, ext: Fit, k: int) -> dict[str, Any]:
+    """How much better the extended model fits: the likelihood ratio and the BIC improvement."""
     n = base.problem.nw
     lr = max(n * math.log(base.cost / ext.cost), 0.0) if ext.cost > 0 else math.inf
-    idx = [ext.model.index[p] for p in effect_params]
-    crb, _ = ext.problem.standard_errors(ext.theta)
-    robust = ext.problem.robust_standard_errors(ext.theta)
-    ratios = [(crb[i] / robust[i]) ** 2 for i in idx
-              if np.isfinite(crb[i]) and np.isfinite(robust[i]) and robust[i] > 0]
-    scale = float(np.mean(ratios)) if ratios else 0.0
-    stat = lr * min(scale, 1.0)  # colour only ever widens the spread in these data; never inflate
-    k = len(effect_params)
-    p = float(stats.chi2.sf(stat, k))
-    return {"statistic": stat, "p_value": p, "p_adjusted": min(1.0, p * n_candidates), "lr": lr,
-            "bic_gain": lr - k * math.log(n), "colour_scale": scale, "df": k, "vaf": ext.problem.vaf(ext.theta),
-            "cost": ext.cost}
+    return {"lr": lr, "bic_gain": lr - k * math.log(n), "vaf": ext.problem.vaf(ext.theta), "cost": ext.cost,
+            "parameters": {p: v for p, v in ext.model.as_dict(ext.theta).items() if p not in base.model.names}}
 
 
 def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str] | None) -> list[str]:
@@ -187,23 +177,39 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
         names = [n for n in names if n not in named]
         if not names:
             break
-        results = []
+        effs = {name: get_effect(name) for name in names}
+        exts = {name: effs[name].extend(current.model, ctx) for name in names}
+        clean = signature.noise_free(current, ctx)
+        entry["directions"] = ("the fitted model's remnant-free closed loop" if clean is not None else
+                               "the measured e and x (the fitted model's closed loop is unstable)")
+        sigs = []
         for i, name in enumerate(names):
-            eff = get_effect(name)
-            ext_model = eff.extend(current.model, ctx)
-            ext = fit(ext_model, record, window, _starts(current, ext_model, eff, ctx), seed, initial)
-            sc = score(current, ext, [p.name for p in eff.parameters(ctx)], len(names))
-            results.append((sc, name, ext))
+            sigs.append(signature.signatures(current, effs[name], exts[name], ctx, clean))
             if progress:
                 progress(step, i + 1, len(names))
-        entry["candidates"] = [{"effect": n, **{k: v for k, v in sc.items()}} for sc, n, _ in results]
-        significant = [item for item in results if item[0]["p_adjusted"] < alpha]
-        if not significant:
+        tests = signature.test(current, sigs, seed=seed + step, record=clean)
+        for t in tests:
+            t["df"] = len(effs[t["effect"]].parameters(ctx))
+        entry["candidates"] = tests
+        entry["family_p"] = min((t["p_adjusted"] for t in tests), default=1.0)
+        if entry["family_p"] >= alpha:
             break
-        # Significance comes from the colour-corrected statistic; among the significant effects the
-        # one that explains the data best is named: the largest BIC improvement LR - k log N.
-        sc, name, ext = max(significant, key=lambda item: item[0]["bic_gain"])
+        # The calibrated test says the model misses something. Which effect explains it best is
+        # a question for the refits: every candidate is refitted within its bounds and the largest
+        # BIC improvement LR - k log N is named (a score at a badly wrong base fit can point at a
+        # proxy: a hidden lead shows most clearly as motion feedback, while the refits tell them apart).
+        usable = []
+        for t in tests:
+            name, eff = t["effect"], effs[t["effect"]]
+            ext = fit(exts[name], record, window, _starts(current, exts[name], eff, ctx, t.get("best_probe")),
+                      seed, initial)
+            t.update(refit_score(current, ext, t["df"]))
+            if t["bic_gain"] > 0:
+                usable.append((t, name, ext))
+        if not usable:
+            break
+        sc, name, ext = max(usable, key=lambda item: item[0]["bic_gain"])
         named.append(name)
         current = ext
         fits.append(ext)
-    return Diagnosis(file, model.name, current.model.name, named, steps, fits)
+    return Diagnosis(file, model.name, current.model.name, named, steps, fits, alpha=alpha)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 import shutil
 import tempfile
 from pathlib import Path
@@ -67,18 +68,17 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
         for ax, st in zip(axes[0], steps):
             cands = st["candidates"]
             names = [c["effect"] for c in cands]
-            vals = [max(c["statistic"], 1e-2) for c in cands]
+            vals = [-math.log10(max(c["p_adjusted"], 1e-16)) for c in cands]
             colors = ["#c0392b" if c["effect"] == (diagnosis.named_effects + [None])[steps.index(st)]
                       else "#7aa6c2" for c in cands]
             ax.barh(names, vals, color=colors)
-            m = len(cands)
-            crit = stats.chi2.isf(0.01 / m, 1)
-            ax.axvline(crit, color="black", ls=":", lw=1, label=f"1 % corrected (df 1): {crit:.1f}")
-            ax.set_xscale("log")
+            ax.axvline(-math.log10(diagnosis.alpha), color="black", ls=":", lw=1,
+                       label=f"alpha = {diagnosis.alpha:g}")
+            ax.set_xlabel("-log10 p (corrected for all candidates)", fontsize=7)
             ax.set_title(f"candidates for {st['model']}", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.legend(fontsize=6)
-        fig.suptitle("Colour-corrected likelihood-ratio statistic per candidate (red: named)", fontsize=9)
+        fig.suptitle("Evidence per candidate: calibrated score tests (red: named)", fontsize=9)
         fig.tight_layout()
         figs["evidence"] = ("Evidence for each candidate effect", png(fig))
     return figs
@@ -106,9 +106,12 @@ def write_diagnosis_report(diagnosis, out_dir) -> Path:
     cand_rows = []
     for st in diagnosis.steps:
         for c in st["candidates"]:
+            refit = (f"<td>{c['lr']:.1f}</td><td>{c['bic_gain']:.1f}</td><td>{c['vaf']:.2f}</td>"
+                     f"<td>{html.escape(', '.join(f'{k} {v:.3g}' for k, v in c['parameters'].items()))}</td>"
+                     if "lr" in c else "<td colspan=4>not significant: not refitted</td>")
             cand_rows.append(f"<tr><td>{html.escape(st['model'])}</td><td>{c['effect']}</td><td>{c['statistic']:.2f}</td>"
-                             f"<td>{c['df']}</td><td>{c['p_value']:.3g}</td><td>{c['p_adjusted']:.3g}</td>"
-                             f"<td>{c['lr']:.1f}</td><td>{c['colour_scale']:.3f}</td><td>{c['vaf']:.2f}</td></tr>")
+                             f"<td>{c['probes']}</td><td>{c['p_value']:.3g}</td><td>{c['p_adjusted']:.3g}</td>"
+                             f"{refit}</tr>")
     imgs = "".join(f'<figure><img alt="{html.escape(t)}" src="data:image/png;base64,{base64.b64encode(b).decode()}">'
                    f"<figcaption>{html.escape(t)}</figcaption></figure>" for t, b in figs.values())
     named = ", ".join(diagnosis.named_effects) or "nothing: no candidate effect is significant"
@@ -124,8 +127,11 @@ final model <code>{html.escape(diagnosis.final_model)}</code>. Named: <b>{html.e
 <th>disturbance-line power / floor</th><th>max |corr| of residual ((!): beyond the 99 % bound)</th>
 <th>gain change over window</th><th>share of u at its peak</th></tr>{''.join(rows)}</table>
 <h2>Candidates</h2>
-<table><tr><th>model</th><th>effect</th><th>statistic</th><th>df</th><th>p</th><th>p corrected</th><th>LR</th>
-<th>colour scale</th><th>VAF % with it</th></tr>{''.join(cand_rows)}</table>
+<p>Statistic: the largest squared score z along the effect's probes, z standardised by the remnant's
+estimated spectrum (so coloured remnant is allowed for); p from the joint Gaussian null of all
+probes, corrected for all candidates by the min-p method. Significant candidates are refitted.</p>
+<table><tr><th>model</th><th>effect</th><th>statistic</th><th>probes</th><th>p</th><th>p corrected</th><th>LR of refit</th>
+<th>BIC gain</th><th>VAF % with it</th><th>fitted effect parameters</th></tr>{''.join(cand_rows)}</table>
 {imgs}
 <h2>JSON</h2><pre style="font-size:0.75em">{html.escape(json.dumps(data, indent=1))}</pre></body></html>"""
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
