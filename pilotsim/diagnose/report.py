@@ -64,21 +64,31 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
 
     steps = [st for st in diagnosis.steps if st["candidates"]]
     if steps:
-        fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.2), squeeze=False)
-        for ax, st in zip(axes[0], steps):
+        fig, axes = plt.subplots(2, len(steps), figsize=(4.2 * len(steps), 5.4), squeeze=False)
+        for j, st in enumerate(steps):
             cands = st["candidates"]
             names = [c["effect"] for c in cands]
-            vals = [-math.log10(max(c["p_adjusted"], 1e-16)) for c in cands]
-            colors = ["#c0392b" if c["effect"] == (diagnosis.named_effects + [None])[steps.index(st)]
-                      else "#7aa6c2" for c in cands]
-            ax.barh(names, vals, color=colors)
+            named = (diagnosis.named_effects + [None])[j]
+            colors = ["#c0392b" if c["effect"] == named else "#7aa6c2" for c in cands]
+            ax = axes[0, j]
+            ax.barh(names, [-math.log10(max(c["p_adjusted"], 1e-16)) for c in cands], color="#7aa6c2")
             ax.axvline(-math.log10(diagnosis.alpha), color="black", ls=":", lw=1,
                        label=f"alpha = {diagnosis.alpha:g}")
             ax.set_xlabel("-log10 p (corrected for all candidates)", fontsize=7)
-            ax.set_title(f"candidates for {st['model']}", fontsize=8)
+            ax.set_title(f"is something missing from {st['model']}?", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.legend(fontsize=6)
-        fig.suptitle("Evidence per candidate: calibrated score tests (red: named)", fontsize=9)
+            ax = axes[1, j]
+            if all("bic_gain" in c for c in cands):
+                ax.barh(names, [max(c["bic_gain"], 0.0) for c in cands], color=colors)
+                ax.set_xlabel("BIC gain of the refit (red: named)", fontsize=7)
+                ax.set_title("which effect explains it best?", fontsize=8)
+            else:
+                ax.text(0.5, 0.5, "nothing significant:\nno refits", ha="center", va="center", fontsize=8,
+                        transform=ax.transAxes)
+                ax.set_axis_off()
+            ax.tick_params(labelsize=7)
+        fig.suptitle("Evidence per candidate: the calibrated test, then the refits", fontsize=9)
         fig.tight_layout()
         figs["evidence"] = ("Evidence for each candidate effect", png(fig))
     return figs
@@ -129,7 +139,9 @@ final model <code>{html.escape(diagnosis.final_model)}</code>. Named: <b>{html.e
 <h2>Candidates</h2>
 <p>Statistic: the largest squared score z along the effect's probes, z standardised by the remnant's
 estimated spectrum (so coloured remnant is allowed for); p from the joint Gaussian null of all
-probes, corrected for all candidates by the min-p method. Significant candidates are refitted.</p>
+probes, corrected for all candidates by the min-p method. When the smallest corrected p is below
+alpha ({diagnosis.alpha:g}), the model misses something: every candidate is refitted within its
+bounds, and the largest positive BIC gain is named.</p>
 <table><tr><th>model</th><th>effect</th><th>statistic</th><th>probes</th><th>p</th><th>p corrected</th><th>LR of refit</th>
 <th>BIC gain</th><th>VAF % with it</th><th>fitted effect parameters</th></tr>{''.join(cand_rows)}</table>
 {imgs}
