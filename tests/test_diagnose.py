@@ -125,6 +125,7 @@ def test_cli_diagnose_json_and_report(tmp_path):
     step = d["steps"][0]
     assert {"model", "added_effect", "vaf", "cost", "bic", "discrepancy", "candidates"} <= set(step)
     assert {"effect", "statistic", "p_value"} <= set(step["candidates"][0])
+    assert step["family_p"] < 0.01 and all("bic_gain" in c for c in step["candidates"])  # all refitted
     # the correlation of the residual with the target's derivative shrinks once feedforward is in
     c0 = d["steps"][0]["discrepancy"]["correlation"]["dft/dt"]["max_abs"]
     c1 = d["steps"][1]["discrepancy"]["correlation"]["dft/dt"]["max_abs"]
