@@ -348,8 +348,8 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
     from rich.console import Console
 
     with Console(stderr=True).status("fitting the base model") as status:
-        def progress(step: int, done: int, total: int) -> None:
-            status.update(f"step {step + 1}: candidate {done} of {total} fitted")
+        def progress(message: str) -> None:
+            status.update(message)
 
         result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
                      file=str(data), progress=progress)

@@ -154,6 +154,8 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
              alpha: float = 0.01, max_steps: int = 3, window: float | None = None, seed: int = 0,
              initial: str = "auto", controlled_element: str | None = None, stick_gain: float | None = None,
              file: str = "", progress=None) -> Diagnosis:
+    """Diagnose ``record`` from ``base_model`` (see the module text); ``progress(message)`` is told
+    what is being done."""
     if not (0 < alpha < 1):
         raise PilotsimError(f"alpha must be between 0 and 1 (exclusive), got {alpha:g}")
     if max_steps < 0:
@@ -186,7 +188,7 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
         for i, name in enumerate(names):
             sigs.append(signature.signatures(current, effs[name], exts[name], ctx, clean))
             if progress:
-                progress(step, i + 1, len(names))
+                progress(f"step {step + 1}: signatures of candidate {i + 1} of {len(names)} ({name})")
         tests = signature.test(current, sigs, seed=seed + step, record=clean)
         for t in tests:
             t["df"] = len(effs[t["effect"]].parameters(ctx))
@@ -199,8 +201,11 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
         # BIC improvement LR - k log N is named (a score at a badly wrong base fit can point at a
         # proxy: a hidden lead shows most clearly as motion feedback, while the refits tell them apart).
         usable = []
-        for t in tests:
+        for i, t in enumerate(tests):
             name, eff = t["effect"], effs[t["effect"]]
+            if progress:
+                progress(f"step {step + 1}: something is missing (p {entry['family_p']:.2g}); "
+                         f"refitting candidate {i + 1} of {len(tests)} ({name})")
             ext = fit(exts[name], record, window, _starts(current, exts[name], eff, ctx, t.get("best_probe")),
                       seed, initial)
             t.update(refit_score(current, ext, t["df"]))
