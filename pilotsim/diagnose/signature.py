@@ -82,12 +82,14 @@ def noise_free(base, context) -> DataRecord | None:
     zero = np.zeros(rec.n)
     ft = rec.ft if rec.has("ft") else zero
     fd = rec.fd if rec.has("fd") else zero
+    # a record taken as one period of a periodic run is simulated over two periods, the first as run-in
+    periods = 2 if problem.initial == "periodic" else 1
     try:
-        loop = simulate_loop(model, base.theta, context.controlled_element, context.stick_gain, ft, fd, rec.fs,
-                             None, 0.0, problem.nw)
+        loop = simulate_loop(model, base.theta, context.controlled_element, context.stick_gain, np.tile(ft, periods),
+                             np.tile(fd, periods), rec.fs, None, 0.0, problem.nw)
     except PilotsimError:
         return None
-    return rec.model_copy(update={"e": loop.e, "x": loop.x})
+    return rec.model_copy(update={"e": loop.e[-rec.n:], "x": loop.x[-rec.n:]})
 
 
 def signatures(base, effect, extended, context, record: DataRecord | None = None) -> Candidate:
