@@ -22,7 +22,7 @@ MAX_LAG = 1.0  # s
 NEIGHBOURS = 5  # bins on each side of a line for the floor
 
 
-def _lines(x: np.ndarray) -> np.ndarray:
+def sinusoid_bins(x: np.ndarray) -> np.ndarray:
     """DFT bins of the sinusoids in x (periodic in the window): power 1e4 x the median, or none."""
     p = np.abs(np.fft.rfft(x - x.mean())) ** 2
     if p.size < 8 or not np.any(p > 0):
@@ -115,8 +115,8 @@ def measure(problem, theta: np.ndarray) -> dict:
     r = u - u_hat
     fs = problem.fs
     out: dict = {"residual_rms": float(np.sqrt(np.mean(r**2)))}
-    t_lines = _lines(rec.ft[s]) if rec.has("ft") else np.array([], int)
-    d_lines = _lines(rec.fd[s]) if rec.has("fd") else np.array([], int)
+    t_lines = sinusoid_bins(rec.ft[s]) if rec.has("ft") else np.array([], int)
+    d_lines = sinusoid_bins(rec.fd[s]) if rec.has("fd") else np.array([], int)
     out["frequency"] = {"target": line_power(r, t_lines, d_lines), "disturbance": line_power(r, d_lines, t_lines)}
     corr = {}
     for name in ("ft", "x"):

@@ -23,7 +23,7 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
     import matplotlib.pyplot as plt
     from scipy import stats
 
-    from pilotsim.diagnose.discrepancy import _lines
+    from pilotsim.diagnose.discrepancy import sinusoid_bins
     from pilotsim.report.figures import png
 
     first, last = diagnosis.fits[0], diagnosis.fits[-1]
@@ -52,7 +52,7 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
     rec, s = p.record, slice(p.start, p.n)
     for name, color in (("ft", "#27ae60"), ("fd", "#e67e22")):
         if rec.has(name):
-            for b in _lines(rec.signal(name)[s]):
+            for b in sinusoid_bins(rec.signal(name)[s]):
                 ax.axvline(omega[b], color=color, lw=0.6, ls="--")
     ax.set_xlim(omega[1], min(omega[-1], 100))
     ax.set_xlabel("$\\omega$, rad/s (dashed: target green, disturbance orange)", fontsize=8)

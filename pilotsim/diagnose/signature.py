@@ -43,7 +43,7 @@ import numpy as np
 import scipy.fft as sfft
 from scipy import stats
 
-from pilotsim.diagnose.discrepancy import _lines
+from pilotsim.diagnose.discrepancy import sinusoid_bins
 from pilotsim.errors import PilotsimError
 from pilotsim.identify.problem import Problem
 from pilotsim.records import DataRecord
@@ -114,7 +114,7 @@ def forcing_bins(problem) -> np.ndarray:
     """DFT bins (of the window) of the sinusoids in ft and fd, where the remnant floor is not seen."""
     rec = problem.record
     s = slice(problem.start, problem.n)
-    out = [_lines(rec.signal(k)[s]) for k in ("ft", "fd") if rec.has(k)]
+    out = [sinusoid_bins(rec.signal(k)[s]) for k in ("ft", "fd") if rec.has(k)]
     return np.unique(np.concatenate(out)) if out else np.array([], int)
 
 
