@@ -36,7 +36,7 @@ def case(model: str, seed: int, target: str):
     clean = signature.noise_free(base, ctx) if NOISE_FREE else None
     sigs = [signature.signatures(base, get_effect(n), get_effect(n).extend(base.model, ctx), ctx, clean)
             for n in names]
-    return signature.test(base, sigs, seed=seed, return_z=True, record=clean)
+    return signature.score_tests(base, sigs, seed=seed, return_z=True, record=clean)
 
 
 def main() -> None:

@@ -73,7 +73,7 @@ def test_fitted_columns_are_allowed_for():
 
 
 class _LinearProblem:
-    """A linear 'base model' y = J theta with residual r, enough of the Problem interface for test()."""
+    """A linear 'base model' y = J theta with residual r, enough of the Problem interface for score_tests()."""
 
     def __init__(self, J, r):
         self.J, self.r, self.fs, self.window, self.initial = J, r, FS, r.size / FS, "zero"
@@ -110,7 +110,7 @@ def test_false_alarm_rate_on_coloured_noise(colour):
         noise = rng.standard_normal(n) if colour == "white" else ar1(rng, n + 500)
         r = noise - J @ np.linalg.lstsq(J, noise, rcond=None)[0]
         base = SimpleNamespace(problem=_LinearProblem(J, r), theta=np.zeros(3), model=model)
-        out = sg.test(base, cands, seed=0, draws=4000, return_z=True)
+        out = sg.score_tests(base, cands, seed=0, draws=4000, return_z=True)
         ps.append([c["p_value"] for c in out])
         zs.append(out[0]["z_all"][0])
         z_white.append(d1p @ r / np.sqrt(np.var(r) * (d1p @ d1p)))

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from pilotsim.diagnose import signature
 from pilotsim.diagnose.discrepancy import measure
@@ -189,7 +188,7 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
             sigs.append(signature.signatures(current, effs[name], exts[name], ctx, clean))
             if progress:
                 progress(f"step {step + 1}: signatures of candidate {i + 1} of {len(names)} ({name})")
-        tests = signature.test(current, sigs, seed=seed + step, record=clean)
+        tests = signature.score_tests(current, sigs, seed=seed + step, record=clean)
         for t in tests:
             t["df"] = len(effs[t["effect"]].parameters(ctx))
         entry["candidates"] = tests

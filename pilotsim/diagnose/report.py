@@ -21,7 +21,6 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from scipy import stats
 
     from pilotsim.diagnose.discrepancy import sinusoid_bins
     from pilotsim.report.figures import png

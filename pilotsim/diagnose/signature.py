@@ -221,7 +221,7 @@ def covariance(H: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.real((F * w) @ np.conj(F).T) / nfft
 
 
-def test(base, candidates: list[Candidate], seed: int = 0, draws: int = N_DRAWS,
+def score_tests(base, candidates: list[Candidate], seed: int = 0, draws: int = N_DRAWS,
          return_z: bool = False, record: DataRecord | None = None) -> list[dict]:
     """Each candidate's statistic, marginal p and family-wise adjusted p (see the module text).
     ``record``: the one the signatures were computed on (its base-model Jacobian is projected out)."""
