@@ -394,6 +394,73 @@ def _print_diagnosis(d) -> None:
         console.print(f"validation on {v['file']}: {v['model']} VAF {v['vaf']:.2f} %")
 
 
+
+@cli.command()
+@click.argument("data", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--model", metavar="NAME", help="Model whose channels are estimated (default: the file's, else "
+              "visual-lead; pursuit data: visual-lead+target_feedforward).")
+@click.option("--fit", "fits", type=click.Path(dir_okay=False), help="identify's JSON lines: draw the file's fit.")
+@click.option("--identify", "do_identify", is_flag=True, help="Fit the model in the same call and draw it.")
+@click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
+@click.option("--average", is_flag=True, help="Average all DATA files (one condition) into one estimate.")
+@click.option("--periods", type=int, help="Periods of the forcing per window to average (default: all whole ones).")
+@click.option("--window", type=float, help="Measurement window, s (default: the file's metadata, else all).")
+@click.option("--controlled-element", metavar="EXPR", help="H_c(s) if the file's metadata lack it (default 4/s^2).")
+@click.option("--stick-gain", type=float, help="K_du if the file's metadata lack it (default 0.2865).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per DATA file, one per line.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write Bode figures and an HTML page here.")
+@_errors
+def frf(data, model, fits, do_identify, group, average, periods, window, controlled_element, stick_gain, as_json,
+        out_dir) -> None:
+    """Pilot frequency responses at the forcing frequencies, the fitted model through them, margins."""
+    from pilotsim.frf import frf_files, to_json
+
+    if fits and do_identify:
+        raise click.UsageError("use --fit or --identify, not both")
+    results = frf_files(data, model, fits, do_identify, group, average, window, periods, controlled_element,
+                        stick_gain)
+    if out_dir:
+        from pilotsim.frf_report import write_frf_report
+
+        path = write_frf_report(results, out_dir)
+    for r in results:
+        if as_json:
+            click.echo(json.dumps(to_json(r)))
+        else:
+            _print_frf(r)
+    if out_dir and not as_json:
+        click.echo(f"wrote {path}")
+
+
+def _print_frf(r) -> None:
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if not r.channels:
+        console.print(f"{r.file}: {r.statement}")
+        return
+    table = Table(title=f"{r.file}: {r.model}, {r.segments} segment(s)", title_justify="left")
+    table.add_column("omega rad/s", justify="right")
+    table.add_column("forcing")
+    for n in r.channels:
+        for col in (f"|{n}|", "phase deg", "std", "SNR dB"):
+            table.add_column(col, justify="right")
+    first = next(iter(r.channels.values()))
+    for i, w in enumerate(first.omega):
+        cells = []
+        for c in r.channels.values():
+            h = complex(c.re[i], c.im[i])
+            cells += [f"{abs(h):.4g}", f"{np.degrees(np.angle(h)):.1f}", f"{c.std[i]:.2g}", f"{c.snr_db[i]:.1f}"]
+        table.add_row(f"{w:.3f}", first.forcing[i], *cells)
+    console.print(table)
+    for key, m in r.margins.items():
+        if m is not None:
+            console.print(f"{key}: crossover {m.crossover_frequency or float('nan'):.3g} rad/s, phase margin "
+                          f"{m.phase_margin if m.phase_margin is not None else float('nan'):.1f} deg, gain margin "
+                          f"{m.gain_margin if m.gain_margin is not None else float('nan'):.3g}")
+
 def main() -> None:
     cli(prog_name="pilotsim")
 
