@@ -165,7 +165,8 @@ def plugins(as_json: bool) -> None:
               help="Initial conditions of the model's response (see docs).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per DATA file, one per line.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Also write the JSON lines to this file.")
+@click.option("-o", "--output", type=click.Path(), help="Also write the JSON lines to this .json/.jsonl file; any "
+              "other name is a folder for an HTML page with Bode figures of the fits (and fits.jsonl).")
 @_errors
 def identify(data, model, estimator, window, group, validate, validate_group, initial, seed, as_json, output) -> None:
     """Estimate pilot-model parameters from measured e, x and u (maximum likelihood, output error)."""
@@ -182,7 +183,13 @@ def identify(data, model, estimator, window, group, validate, validate_group, in
             click.echo(json.dumps(row))
         else:
             _print_fit(row)
-    if output:
+    if output and Path(output).suffix.lower() not in (".json", ".jsonl"):
+        from pilotsim.frf_report import write_identify_report
+
+        path = write_identify_report(rows, output, group, window)
+        if not as_json:
+            click.echo(f"wrote {path}")
+    elif output:
         text = "".join(json.dumps(r) + "\n" for r in rows).encode()
         atomic_write(Path(output), lambda fh: fh.write(text))
 

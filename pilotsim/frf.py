@@ -3,7 +3,8 @@ loop's crossover frequency and margins (python-control).
 
 Fourier-coefficient method. The multisine lines of ``ft`` and ``fd`` are found in the record itself:
 DFT bins of the measurement window whose power is at least ``LINE_RATIO`` times the median of the
-six bins around them. The window is cut into its P whole periods (P = the largest common divisor of
+six bins around them; a signal with more than ``MAX_LINES`` such bins, or with bins filling more than
+a quarter of their span, is broadband (a ramp: every odd bin), not a multisine. The window is cut into its P whole periods (P = the largest common divisor of
 the line bins that also divides the window's length, or fewer if asked); every record and period
 is a segment. Per segment, each signal's DFT at a line is divided by the DFT of the forcing function
 that excites that line, so segments with different forcing phases average correctly:
@@ -47,6 +48,7 @@ from pilotsim.records import DataRecord, FitResult, RunConfig
 
 LINE_RATIO = 1e3  # a line's power over the median of the six bins around it
 LINE_FLOOR = 1e-8  # ... and at least this share of the signal's strongest bin
+MAX_LINES = 64  # more lines than this, or lines filling over a quarter of their span: broadband
 NEIGHBOURS = 2  # non-excited bins on each side of a line for the remnant's power
 DEFAULT_CE = RunConfig.model_fields["controlled_element"].default
 DEFAULT_STICK_GAIN = RunConfig.model_fields["stick_gain"].default
@@ -116,7 +118,9 @@ def line_bins(x: np.ndarray) -> np.ndarray:
         if p[k] > LINE_FLOOR * p.max() and p[k] > LINE_RATIO * max(np.median(nb), 1e-300 * p.max()):
             out.append(k)
     out = np.array(out, int)
-    if out.size > p.size // 4:  # broadband, not lines
+    # A ramp or step is broadband: periodic in the window, it has lines at every (odd) bin. Multisines
+    # hold a few lines spread over their band.
+    if out.size > MAX_LINES or (out.size > 4 and out.size > 0.25 * (out[-1] - out[0] + 1)):
         return np.array([], int)
     return out
 

@@ -288,3 +288,27 @@ def bode_before_after(record, before: tuple, after: tuple, window: float | None 
     if not est["channels"]:
         return None
     return bode(est["channels"], curves, "Frequency-response estimates with the model before and after")
+
+
+def write_identify_report(rows: Sequence[dict], out_dir: str | Path, group: str | None = None,
+                          window: float | None = None) -> Path:
+    """``pilotsim identify -o DIR``: the frf page for each fitted file, with fits.jsonl beside it.
+    A file whose forcing gives no estimates gets a statement on the page instead of figures."""
+    from pilotsim.frf import Margins, frf_records  # noqa: F401
+    from pilotsim.io import read_record
+    from pilotsim.records import FitResult
+
+    results = []
+    for row in rows:
+        fit = FitResult(**{k: v for k, v in row.items() if k in FitResult.model_fields})
+        record = read_record(row["file"], group=group)
+        try:
+            results.append(frf_records([record], [row["file"]], fit.model, fit, window))
+        except PilotsimError as exc:
+            results.append(FrfResult(file=row["file"], files=[row["file"]], model=fit.model, channels={},
+                                     statement=str(exc), fit=fit, margins={"estimate": None, "model": None},
+                                     segments=0, periods=0, window=fit.window,
+                                     controlled_element=str(record.metadata.get("controlled_element", "")),
+                                     stick_gain=float(record.metadata.get("stick_gain", 0.0)), open_loop=""))
+    text = "".join(json.dumps(r) + "\n" for r in rows)
+    return write_frf_report(results, out_dir, "pilotsim identify", {"fits.jsonl": text})

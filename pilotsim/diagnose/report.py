@@ -60,6 +60,11 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
     ax.tick_params(labelsize=7)
     ax.set_title("Residual spectra before and after, forcing frequencies marked", fontsize=9)
     figs["spectra"] = ("Residual spectra before and after", png(fig))
+    from pilotsim.frf_report import bode_before_after
+
+    bode_png = bode_before_after(p.record, (first.model, first.theta), (last.model, last.theta), p.window)
+    if bode_png is not None:
+        figs["bode"] = ("Frequency-response estimates (+-2 sigma) with the model before and after", bode_png)
 
     steps = [st for st in diagnosis.steps if st["candidates"]]
     if steps:
