@@ -243,20 +243,20 @@ def _solve(T: dict[str, np.ndarray], lines: _Lines, inputs: tuple[str, ...]) -> 
     return out
 
 
-def _noise_power(segs, lines: _Lines, inputs, H: np.ndarray) -> np.ndarray:
-    """Mean |U_j - sum_i H_i(line) I_j|^2 over the non-excited bins next to each line and the segments."""
+def _neighbour_residuals(segs, lines: _Lines, inputs, H: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per line: |U_j - sum_i H_i(line) I_i,j|^2 at the non-excited bins next to it (all segments),
+    and the inputs I_i,j there (shape n_inputs x n_bins)."""
     excited = set(lines.bins.tolist()) | {0}
     nbins = next(iter(segs[0].values())).size
-    out = np.zeros(lines.bins.size)
+    out = []
     for i, k in enumerate(lines.bins):
         nb = [j for j in range(k - NEIGHBOURS - 1, k + NEIGHBOURS + 2)
               if j not in excited and 0 < j < nbins and abs(j - k) <= NEIGHBOURS + 1]
         nb = sorted(nb, key=lambda j: abs(j - k))[:2 * NEIGHBOURS]
-        acc = []
-        for s in segs:
-            r = s["u"][nb] - sum(H[c, i] * s[inp][nb] for c, inp in enumerate(inputs))
-            acc.append(np.abs(r) ** 2)
-        out[i] = float(np.mean(acc)) if acc else np.nan
+        r2 = np.concatenate([np.abs(s["u"][nb] - sum(H[c, i] * s[inp][nb] for c, inp in enumerate(inputs))) ** 2
+                             for s in segs])
+        inp = np.concatenate([np.array([s[x][nb] for x in inputs]) for s in segs], axis=1)
+        out.append((r2, inp))
     return out
 
 
@@ -304,19 +304,34 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
     Tbar = {k: np.mean([T[k] for T in Ts], axis=0) for k in keys}
     H = _solve(Tbar, lines, inputs)
     # remnant power at each line, as seen in the pilot equation, and its effect on H
-    pn = _noise_power(segs, lines, inputs, H)
     F2 = np.array([np.abs(np.where(lines.forcing == "ft", s["ft"][lines.bins],
                                    s["fd"][lines.bins] if "fd" in s else 1.0)) ** 2 for s in segs])
-    var_tu = np.sum(pn[None, :] / F2, axis=0) / M**2  # var of mean T_u per line
-    var_h = np.zeros(H.shape)
-    for k in range(lines.bins.size):
-        for unit in (1.0, 1j):
-            d = 1e-6 * max(abs(Tbar["u"][k]), 1e-300) * unit
+    K_ = lines.bins.size
+    D = np.zeros((2, K_) + H.shape, complex)  # dH / d(Re, Im) T_u,k: the estimate is linear in T_u
+    for k in range(K_):
+        for part, unit in enumerate((1.0, 1j)):
+            d = 1e-6 * max(abs(Tbar["u"][k]), 1e-300)
             Tp = dict(Tbar)
             Tp["u"] = Tbar["u"].copy()
-            Tp["u"][k] += d
-            dH = (_solve(Tp, lines, inputs) - H) / abs(d)
-            var_h += np.abs(dH) ** 2 * var_tu[k] / 2
+            Tp["u"][k] += d * unit
+            D[part, k] = (_solve(Tp, lines, inputs) - H) / d
+
+    def covariance(pn):
+        """E[dH_c conj(dH_c')] per line for remnant powers pn at the lines: (n_in, n_in, n_lines)."""
+        v = np.sum(pn[None, :] / F2, axis=0) / M**2 / 2  # variance of Re and of Im of mean T_u,k
+        return np.einsum("k,pkcl,pkdl->cdl", v, D, D.conj())
+
+    # The neighbours' residuals hold the estimate's own error too: E|r_j|^2 = P_N + I_j^H C I_j.
+    # Remove that part (a few fixed-point steps; at least a tenth of the raw power is kept).
+    res = _neighbour_residuals(segs, lines, inputs, H)
+    raw = np.array([np.mean(r2) for r2, _ in res])
+    pn = raw.copy()
+    for _ in range(6):
+        C = covariance(pn)
+        bias = np.array([np.mean(np.real(np.einsum("cj,cd,dj->j", inp.conj(), C[:, :, i], inp)))
+                         for i, (_, inp) in enumerate(res)])
+        pn = np.maximum(raw - bias, 0.1 * raw)
+    var_h = np.real(np.einsum("ccl->cl", covariance(pn)))
     spread = None
     if M >= 2:
         Hs = np.array([_solve(T, lines, inputs) for T in Ts])
