@@ -464,8 +464,7 @@ def read_fit_lines(path: str | Path) -> list[dict]:
 def _pick_fit(rows: list[dict], files: Sequence[str], model: str, fits_path) -> FitResult:
     from pydantic import ValidationError
 
-    names = {str(Path(f)) for f in files}
-    match = [r for r in rows if str(Path(str(r.get("file", "")))) in names]
+    match = [r for r in rows if _same_file(r.get("file"), files)]
     if not match:
         raise PilotsimError(f"{fits_path}: no fit line for {', '.join(files)} (lines are for "
                             f"{', '.join(sorted({str(r.get('file')) for r in rows}))})")
@@ -561,11 +560,18 @@ def frf_files(paths: Sequence[str], model: str | None = None, fits: str | None =
 
 
 def _fit_model_for(rows: list[dict], files: Sequence[str]) -> str:
-    names = {str(Path(f)) for f in files}
     for r in rows:
-        if str(Path(str(r.get("file", "")))) in names:
+        if _same_file(r.get("file"), files):
             return str(r.get("model"))
     return ""
+
+
+def _same_file(name, files: Sequence[str]) -> bool:
+    """A fit line's file is one of ``files``: the same path as written, or the same file on disk."""
+    if not isinstance(name, str):
+        return False
+    p = Path(name)
+    return any(p == Path(f) or p.resolve() == Path(f).resolve() for f in files)
 
 
 def to_json(result: FrfResult) -> dict:

@@ -189,6 +189,16 @@ def test_cli_identify_and_page(runner, ms_file, tmp_path):
     assert (d / "fits.jsonl").exists() and "H_pv" in (d / "index.html").read_text()
 
 
+def test_cli_average_of_two_records(runner, ms_file, tmp_path):
+    other = write_record(simulate_config({"model": "pool2011", "seed": 5}), tmp_path / "ms5.csv")
+    result = runner.invoke(cli, ["frf", str(ms_file), str(other), "--average", "--json"])
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(ln) for ln in result.output.splitlines()]
+    assert len(rows) == 1 and rows[0]["segments"] == 2 and rows[0]["files"] == [str(ms_file), str(other)]
+    c = rows[0]["channels"]["H_pv"]
+    assert c["std"] == c["std_spread"]
+
+
 def _record_without_lines(tmp_path):
     rec = simulate_config({"target": {"name": "ramp", "params": {"rate": 3}}, "remnant_ratio": 0.1})
     rec.fd = np.zeros(rec.n)
