@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pilotsim.frf import (_Lines, _find_lines, _segments, estimate, frf_records, model_channels)  # noqa: F401
+from pilotsim.frf import estimate, find_lines, frf_records, model_channels, segment_spectra
 from pilotsim.identify import identify
 from pilotsim.io import read_record
 from pilotsim.models import get_model
@@ -41,8 +41,8 @@ def h(c) -> np.ndarray:
 def naive_pairing(rec, model) -> dict[str, np.ndarray]:
     """Each line paired with the nearest line of the other forcing, H taken equal at both."""
     nw = rec.window_samples()
-    ln = _find_lines(rec, nw, None, "naive")
-    s = _segments(rec, nw, ln, ("u", "e", "x", "ft", "fd"))[0]
+    ln = find_lines(rec, nw, None, "naive")
+    s = segment_spectra(rec, nw, ln, ("u", "e", "x", "ft", "fd"))[0]
     F = np.where(ln.forcing == "ft", s["ft"][ln.bins], s["fd"][ln.bins])
     T = {k: s[k][ln.bins] / F for k in ("u", "e", "x")}
     out = np.zeros((2, ln.bins.size), complex)

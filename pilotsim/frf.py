@@ -156,15 +156,17 @@ def interpolate_complex(w_src: np.ndarray, q_src: np.ndarray, w_dst: np.ndarray)
 
 
 # -- the estimator -----------------------------------------------------------------------------
-class _Lines:
-    """The forcing lines of a set of records: bins of one period, which forcing excites each."""
+class Lines:
+    """The forcing lines of a set of records: bins of one period, which forcing excites each, and
+    their frequencies (rad/s)."""
 
     def __init__(self, bins: np.ndarray, forcing: np.ndarray, period_samples: int, periods: int, fs: float):
         self.bins, self.forcing, self.period_samples, self.periods, self.fs = bins, forcing, period_samples, periods, fs
         self.omega = 2 * np.pi * bins * fs / period_samples
 
 
-def _find_lines(rec: DataRecord, nw: int, periods: int | None, label: str) -> _Lines:
+def find_lines(rec: DataRecord, nw: int, periods: int | None, label: str) -> Lines:
+    """The lines of ft and fd in the record's last ``nw`` samples, per period; errors name ``label``."""
     per: dict[str, np.ndarray] = {}
     for name in ("ft", "fd"):
         if rec.has(name):
@@ -190,10 +192,10 @@ def _find_lines(rec: DataRecord, nw: int, periods: int | None, label: str) -> _L
     bins = np.concatenate([v // periods for v in per.values()])
     forcing = np.concatenate([[k] * v.size for k, v in per.items()])
     order = np.argsort(bins)
-    return _Lines(bins[order], forcing[order], nw // periods, periods, rec.fs)
+    return Lines(bins[order], forcing[order], nw // periods, periods, rec.fs)
 
 
-def _segments(rec: DataRecord, nw: int, lines: _Lines, names: Sequence[str]) -> list[dict[str, np.ndarray]]:
+def segment_spectra(rec: DataRecord, nw: int, lines: Lines, names: Sequence[str]) -> list[dict[str, np.ndarray]]:
     """Full DFTs of each signal per period of the window."""
     out = []
     L = lines.period_samples
@@ -215,7 +217,7 @@ def _layout(model_inputs: Sequence[str]) -> tuple[tuple[str, str, float], ...]:
     raise PilotsimError(f"frequency-response estimates handle one or two model inputs, not {len(key)} ({key})")
 
 
-def _solve(T: dict[str, np.ndarray], lines: _Lines, inputs: tuple[str, ...]) -> np.ndarray:
+def _solve(T: dict[str, np.ndarray], lines: Lines, inputs: tuple[str, ...]) -> np.ndarray:
     """Coefficients (n_inputs, n_lines) of u on the inputs from per-line ratios T_sig = SIG/F."""
     if len(inputs) == 1:
         return (T["u"] / T[inputs[0]])[None, :]
@@ -243,7 +245,7 @@ def _solve(T: dict[str, np.ndarray], lines: _Lines, inputs: tuple[str, ...]) -> 
     return out
 
 
-def _neighbour_residuals(segs, lines: _Lines, inputs, H: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+def _neighbour_residuals(segs, lines: Lines, inputs, H: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per line: |U_j - sum_i H_i(line) I_i,j|^2 at the non-excited bins next to it (all segments),
     and the inputs I_i,j there (shape n_inputs x n_bins)."""
     excited = set(lines.bins.tolist()) | {0}
@@ -278,7 +280,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
                 raise PilotsimError(f"{label}: data have no signal {k!r} (needed for {', '.join(n for n, _, _ in layout)})")
         nw = rec.window_samples(window)
         nws.append(nw)
-        ln = _find_lines(rec, nw, periods, label)
+        ln = find_lines(rec, nw, periods, label)
         if lines is None:
             lines = ln
         elif (ln.bins.size != lines.bins.size or np.any(ln.bins != lines.bins) or np.any(ln.forcing != lines.forcing)
@@ -286,7 +288,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
             raise PilotsimError(f"{label}: its forcing lines differ from those of {labels[0]}; "
                                 "only records of the same condition can be averaged")
         present = tuple(k for k in names if rec.has(k))
-        for s in _segments(rec, nw, ln, present):
+        for s in segment_spectra(rec, nw, ln, present):
             F = np.where(ln.forcing == "ft", s["ft"][ln.bins], s["fd"][ln.bins] if "fd" in s else 1.0)
             segs.append(s)
             Ts.append({k: s[k][ln.bins] / F for k in present})

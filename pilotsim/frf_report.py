@@ -14,8 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from pilotsim.errors import PilotsimError
-from pilotsim.frf import (FrfResult, estimate, model_channels, model_grid, open_loop, parse_controlled_element,
-                          resolve_model, to_json)
+from pilotsim.frf import FrfResult, estimate, model_channels, model_grid, open_loop, resolve_model, to_json
+from pilotsim.plant import parse_controlled_element
 
 COLORS = ("#c0392b", "#2c3e50", "#27ae60", "#8e44ad")
 MARKERS = {"ft": ("o", "target lines"), "fd": ("s", "disturbance lines")}
@@ -294,7 +294,7 @@ def write_identify_report(rows: Sequence[dict], out_dir: str | Path, group: str 
                           window: float | None = None) -> Path:
     """``pilotsim identify -o DIR``: the frf page for each fitted file, with fits.jsonl beside it.
     A file whose forcing gives no estimates gets a statement on the page instead of figures."""
-    from pilotsim.frf import Margins, frf_records  # noqa: F401
+    from pilotsim.frf import frf_records
     from pilotsim.io import read_record
     from pilotsim.records import FitResult
 
