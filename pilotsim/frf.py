@@ -93,6 +93,7 @@ class FrfResult(BaseModel):
     model_config = ConfigDict(extra="forbid")
     file: str
     files: list[str]
+    group: str | None = None  # the MATLAB struct read (--group)
     model: str
     channels: dict[str, ChannelEstimate]
     statement: str | None = None  # why channels could not be estimated
@@ -102,6 +103,7 @@ class FrfResult(BaseModel):
     periods: int
     window: float
     controlled_element: str
+    controlled_element_source: Literal["option", "metadata", "default"] = "metadata"
     stick_gain: float
     open_loop: str
 
@@ -429,6 +431,13 @@ def _plant_of(record: DataRecord, controlled_element: str | None, stick_gain: fl
     return parse_controlled_element(str(expr)), float(k)
 
 
+def plant_source(record: DataRecord, controlled_element: str | None) -> str:
+    """Where the controlled element came from: option, metadata, or default."""
+    if controlled_element:
+        return "option"
+    return "metadata" if record.metadata.get("controlled_element") else "default"
+
+
 def default_model(record: DataRecord) -> str:
     """The record's own model (simulated data), a pursuit layout for pursuit displays, else one channel."""
     name = record.metadata.get("model")
@@ -515,7 +524,8 @@ def frf_records(records: Sequence[DataRecord], files: Sequence[str], model: str 
     return FrfResult(file=", ".join(files), files=list(files), model=pm.name, channels=chans,
                      statement=est["statement"], fit=fit, margins={"estimate": m_est, "model": m_model},
                      segments=est["segments"], periods=est["periods"], window=est["window"],
-                     controlled_element=ce.expression, stick_gain=k,
+                     controlled_element=ce.expression,
+                     controlled_element_source=plant_source(rec0, controlled_element), stick_gain=k,
                      open_loop="K_du H_c (H_e - H_x): loop broken at u, feedforward excluded")
 
 
@@ -557,7 +567,8 @@ def frf_files(paths: Sequence[str], model: str | None = None, fits: str | None =
             from pilotsim.identify import identify as run_identify
 
             fit = run_identify(recs[0], resolve_model(name, ce, k), window=window)
-        out.append(frf_records(recs, files, name, fit, window, periods, controlled_element, stick_gain))
+        res = frf_records(recs, files, name, fit, window, periods, controlled_element, stick_gain)
+        out.append(res.model_copy(update={"group": group}) if group else res)
     return out
 
 

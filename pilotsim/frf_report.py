@@ -218,9 +218,11 @@ def page(results: Sequence[FrfResult], figs: dict[str, tuple[str, bytes]], title
                        f"<figcaption>{html.escape(t)}</figcaption></figure>"
                        for name, (t, b) in figs.items() if name.startswith(f"r{i}_"))
         sections.append(
-            f"<h2>{html.escape(r.file)}</h2><p>Layout of <code>{html.escape(r.model)}</code>; {r.segments} segment(s) "
+            f"<h2>{html.escape(r.file)}{f' (struct {html.escape(r.group)})' if r.group else ''}</h2><p>Layout of <code>{html.escape(r.model)}</code>; {r.segments} segment(s) "
             f"({r.periods} period(s) per record) of a {r.window:g} s window; controlled element "
-            f"<code>{html.escape(r.controlled_element)}</code>, stick gain {r.stick_gain:g}. std: "
+            f"<code>{html.escape(r.controlled_element)}</code>"
+            f"{' (<b>the default: the file does not name one</b>; margins assume it)' if r.controlled_element_source == 'default' else ''}"
+            f", stick gain {r.stick_gain:g}. std: "
             f"{'spread of the segments' if r.segments > 1 else 'from the remnant at the neighbouring bins'}.</p>"
             f"{_fit_table(r)}<h3>Open-loop margins</h3>{_margin_table(r)}{imgs}<h3>Estimates</h3>{_table(r)}")
     data = "\n".join(json.dumps(to_json(r)) for r in results)
@@ -303,7 +305,8 @@ def write_identify_report(rows: Sequence[dict], out_dir: str | Path, group: str 
         fit = FitResult(**{k: v for k, v in row.items() if k in FitResult.model_fields})
         record = read_record(row["file"], group=group)
         try:
-            results.append(frf_records([record], [row["file"]], fit.model, fit, window))
+            res = frf_records([record], [row["file"]], fit.model, fit, window)
+            results.append(res.model_copy(update={"group": group}) if group else res)
         except PilotsimError as exc:
             results.append(FrfResult(file=row["file"], files=[row["file"]], model=fit.model, channels={},
                                      statement=str(exc), fit=fit, margins={"estimate": None, "model": None},
