@@ -207,6 +207,16 @@ def segment_spectra(rec: DataRecord, nw: int, lines: Lines, names: Sequence[str]
     return out
 
 
+def _forcing_at_lines(spectra: dict[str, np.ndarray], lines: Lines) -> np.ndarray:
+    """Each line's forcing-function DFT (ft's at target lines, fd's at disturbance lines)."""
+    F = np.zeros(lines.bins.size, complex)
+    for name in ("ft", "fd"):
+        sel = lines.forcing == name
+        if np.any(sel):
+            F[sel] = spectra[name][lines.bins[sel]]
+    return F
+
+
 def _layout(model_inputs: Sequence[str]) -> tuple[tuple[str, str, float], ...]:
     key = tuple(model_inputs)
     for k, v in LAYOUTS.items():
@@ -278,7 +288,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
     nws = []
     for rec, label in zip(records, labels):
         for k in names:
-            if k != "fd" and not rec.has(k):
+            if k not in ("ft", "fd") and not rec.has(k):
                 raise PilotsimError(f"{label}: data have no signal {k!r} (needed for {', '.join(n for n, _, _ in layout)})")
         nw = rec.window_samples(window)
         nws.append(nw)
@@ -291,7 +301,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
                                 "only records of the same condition can be averaged")
         present = tuple(k for k in names if rec.has(k))
         for s in segment_spectra(rec, nw, ln, present):
-            F = np.where(ln.forcing == "ft", s["ft"][ln.bins], s["fd"][ln.bins] if "fd" in s else 1.0)
+            F = _forcing_at_lines(s, ln)
             segs.append(s)
             Ts.append({k: s[k][ln.bins] / F for k in present})
     assert lines is not None
@@ -308,8 +318,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
     Tbar = {k: np.mean([T[k] for T in Ts], axis=0) for k in keys}
     H = _solve(Tbar, lines, inputs)
     # remnant power at each line, as seen in the pilot equation, and its effect on H
-    F2 = np.array([np.abs(np.where(lines.forcing == "ft", s["ft"][lines.bins],
-                                   s["fd"][lines.bins] if "fd" in s else 1.0)) ** 2 for s in segs])
+    F2 = np.array([np.abs(_forcing_at_lines(s, lines)) ** 2 for s in segs])
     K_ = lines.bins.size
     D = np.zeros((2, K_) + H.shape, complex)  # dH / d(Re, Im) T_u,k: the estimate is linear in T_u
     for k in range(K_):

@@ -252,3 +252,24 @@ def test_cphs2017_feedforward_near_inverse_plant_at_low_frequency():
         i = next(k for k, fo in enumerate(c.forcing) if fo == "ft")
         q = complex(c.re[i], c.im[i]) / (1j * c.omega[i])
         assert abs(abs(q) - 1) < 0.25, (f, q)
+
+
+def test_disturbance_only_record_without_ft(lead_clean):
+    """Data with e, x, u and fd only (no target column): H_p at the disturbance lines, still exact."""
+    rec = lead_clean.model_copy(update={"ft": None})
+    m = get_model("visual-lead")
+    c = estimate([rec], m)["channels"]["H_p"]
+    assert set(c["forcing"]) == {"fd"} and len(c["omega"]) == 10
+    truth = model_channels(m, m.nominal, np.array(c["omega"]))["H_p"]
+    assert np.max(np.abs(_h(c) / truth - 1)) < 1e-6
+
+
+def test_bode_before_after_for_diagnose(ms_clean):
+    from pilotsim.frf_report import bode_before_after
+
+    m = get_model("pool2011")
+    lead = get_model("visual-lead")
+    png = bode_before_after(ms_clean, (lead, lead.nominal), (m, m.nominal))
+    assert png is not None and png[:8] == b"\x89PNG\r\n\x1a\n"
+    ramp = simulate_config({"target": {"name": "ramp", "params": {"rate": 3}}, "remnant_ratio": 0})
+    assert bode_before_after(ramp, (lead, lead.nominal), (m, m.nominal)) is None  # two channels, no lines in ft
