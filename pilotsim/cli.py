@@ -412,8 +412,9 @@ def _print_diagnosis(d) -> None:
 @click.option("--average", is_flag=True, help="Average all DATA files (one condition) into one estimate.")
 @click.option("--periods", type=int, help="Periods of the forcing per window to average (default: all whole ones).")
 @click.option("--window", type=float, help="Measurement window, s (default: the file's metadata, else all).")
-@click.option("--controlled-element", metavar="EXPR", help="H_c(s) if the file's metadata lack it (default 4/s^2).")
-@click.option("--stick-gain", type=float, help="K_du if the file's metadata lack it (default 0.2865).")
+@click.option("--controlled-element", metavar="EXPR", help="H_c(s) for the margins (default: the file's metadata, "
+              "else 4/s^2).")
+@click.option("--stick-gain", type=float, help="K_du (default: the file's metadata, else 0.2865).")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per DATA file, one per line.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write Bode figures and an HTML page here.")
 @_errors
