@@ -80,6 +80,27 @@ def part1() -> None:
     print()
 
 
+def part1b() -> None:
+    print("## 1b. Remnant-free pursuit loop, two channels (1/s, H_fb on e, H_ff on ft)\n")
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.records import RunConfig
+    from pilotsim.simulate import build_model
+
+    cfg = {"model": "visual-lead", "effects": ["target_feedforward"], "remnant_ratio": 0, "controlled_element": "1/s",
+           "stick_gain": 1.0, "params": {"K_ff": 0.8, "K_pv": 2.0, "T_L": 0.1}}
+    m = build_model(RunConfig(**cfg), parse_controlled_element("1/s"))
+    est = estimate([simulate_config(cfg)], m)["channels"]
+    for n, c in est.items():
+        om = np.array(c["omega"])
+        t = model_channels(m, m.vector(cfg["params"]), om)[n]
+        a = 100 * (np.abs(h(c)) / np.abs(t) - 1)
+        p = np.degrees(np.angle(h(c) / t))
+        print(f"- {n}: median |error| {np.median(np.abs(a)):.2f} % and {np.median(np.abs(p)):.2f} deg; worst "
+              f"{np.max(np.abs(a)):.2f} % (at {om[np.argmax(np.abs(a))]:.3f} rad/s) and {np.max(np.abs(p)):.2f} deg "
+              f"(at {om[np.argmax(np.abs(p))]:.3f} rad/s)")
+    print()
+
+
 def part2(n_real: int) -> None:
     print(f"## 2. Default 20 % remnant, {n_real} realizations (pool2011, MS)\n")
     m = get_model("pool2011")
@@ -192,6 +213,7 @@ def main() -> int:
         figdir = ROOT / "docs" / "figures"
         figdir.mkdir(exist_ok=True)
     part1()
+    part1b()
     part2(5 if a.quick else 20)
     part3(figdir)
     part4()

@@ -237,6 +237,7 @@ def _solve(T: dict[str, np.ndarray], lines: Lines, inputs: tuple[str, ...]) -> n
     out = np.zeros((2, lines.bins.size), complex)
     groups = {f: np.flatnonzero(lines.forcing == f) for f in ("ft", "fd")}
     coef = {}
+    silent: dict[str, int] = {}  # forcing -> the input without power at its lines
     for f, idx in groups.items():
         m1, m2 = np.median(np.abs(T[i1][idx])), np.median(np.abs(T[i2][idx]))
         ref = T[i1][idx] if m1 >= m2 else T[i2][idx]
@@ -246,6 +247,8 @@ def _solve(T: dict[str, np.ndarray], lines: Lines, inputs: tuple[str, ...]) -> n
         a = a * 0 if np.max(np.abs(a)) < 1e-6 * scale else a
         b = b * 0 if np.max(np.abs(b)) < 1e-6 * scale else b
         coef[f] = (a, b, c)
+        if not np.any(a) or not np.any(b):
+            silent[f] = 0 if not np.any(a) else 1
     for f, g in (("ft", "fd"), ("fd", "ft")):
         idx, jdx = groups[f], groups[g]
         a, b, c = coef[f]
@@ -254,6 +257,13 @@ def _solve(T: dict[str, np.ndarray], lines: Lines, inputs: tuple[str, ...]) -> n
         det = a * b2 - b * a2
         out[0, idx] = (c * b2 - b * c2) / det
         out[1, idx] = (a * c2 - c * a2) / det
+    # Where an input has no power (ft at a pursuit display's disturbance lines), its channel there is
+    # interpolated from its own estimates at the other forcing's lines: a pilot response, smoother
+    # than the closed-loop ratios the general solution would interpolate.
+    for f, z in silent.items():
+        g = "fd" if f == "ft" else "ft"
+        if silent.get(g) != z:
+            out[z, groups[f]] = interpolate_complex(lines.omega[groups[g]], out[z, groups[g]], lines.omega[groups[f]])
     return out
 
 

@@ -273,3 +273,24 @@ def test_bode_before_after_for_diagnose(ms_clean):
     assert png is not None and png[:8] == b"\x89PNG\r\n\x1a\n"
     ramp = simulate_config({"target": {"name": "ramp", "params": {"rate": 3}}, "remnant_ratio": 0})
     assert bode_before_after(ramp, (lead, lead.nominal), (m, m.nominal)) is None  # two channels, no lines in ft
+
+
+def test_pursuit_two_channels_remnant_free():
+    """A pursuit loop (1/s, feedback on e and feedforward on ft through the inverse plant): H_fb is
+    measured directly at the disturbance lines and interpolated to the target's; H_ff the other way.
+    Against the true responses: median <= 5 % and 3 deg (issue); worst measured 4.0 % and 3.0 deg."""
+    from pilotsim.records import RunConfig
+    from pilotsim.simulate import build_model
+
+    cfg = {"model": "visual-lead", "effects": ["target_feedforward"], "remnant_ratio": 0, "controlled_element": "1/s",
+           "stick_gain": 1.0, "params": {"K_ff": 0.8, "K_pv": 2.0, "T_L": 0.1}}
+    rec = simulate_config(cfg)
+    m = build_model(RunConfig(**cfg), parse_controlled_element("1/s"))
+    est = estimate([rec], m)
+    assert set(est["channels"]) == {"H_fb", "H_ff"}
+    for name, c in est["channels"].items():
+        truth = model_channels(m, m.vector(cfg["params"]), np.array(c["omega"]))[name]
+        mag = np.abs(np.abs(_h(c)) / np.abs(truth) - 1)
+        ph = np.abs(np.degrees(np.angle(_h(c) / truth)))
+        assert np.median(mag) <= 0.05 and np.median(ph) <= 3, (name, mag, ph)
+        assert mag.max() < 0.05 and ph.max() < 3.5, (name, mag, ph)
