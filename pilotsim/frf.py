@@ -4,9 +4,9 @@ loop's crossover frequency and margins (python-control).
 Fourier-coefficient method. The multisine lines of ``ft`` and ``fd`` are found in the record itself:
 DFT bins of the measurement window whose power is at least ``LINE_RATIO`` times the median of the
 six bins around them; a signal with more than ``MAX_LINES`` such bins, or with bins filling more than
-a quarter of their span, is broadband (a ramp: every odd bin), not a multisine. The window is cut into its P whole periods (P = the largest common divisor of
-the line bins that also divides the window's length, or fewer if asked); every record and period
-is a segment. Per segment, each signal's DFT at a line is divided by the DFT of the forcing function
+a quarter of their span, is broadband (a ramp: every odd bin), not a multisine. The window is cut
+into its P whole periods (P = the largest common divisor of the line bins that also divides the
+window's length, or fewer if asked); every record and period is a segment. Per segment, each signal's DFT at a line is divided by the DFT of the forcing function
 that excites that line, so segments with different forcing phases average correctly:
 T_sig(w) = SIG(w)/F(w), averaged over the segments.
 
@@ -20,12 +20,15 @@ forcing B: its a_B, b_B, c_B are interpolated from B's lines to A's frequencies 
 Mulder 1998) in log-magnitude and unwrapped phase against log frequency, by a cubic spline
 (``interpolate_complex``). For pool2011's disturbance a_B = 1 and b_B = -1 exactly (e = -x there),
 so only c_B = H_pv + H_pm is interpolated; for a pursuit display's disturbance the ft coefficient
-is exactly 0, so c_B = H_fb itself is. Two forcing functions that do not both have lines (a ramp
+is exactly 0, so c_B = H_fb itself is, and H_ff at the disturbance lines is interpolated from its
+own estimates at the target lines. Two forcing functions that do not both have lines (a ramp
 target) leave one equation per frequency for two unknowns: no estimate, a statement instead.
 
 Uncertainty. The remnant in the pilot equation at a neighbouring non-excited bin j (two on each
-side) is N_j = U_j - H_1 I1_j - H_2 I2_j, with the estimates at the line; its mean power P_N at each
-line propagates linearly (the estimate is conditioned on the measured inputs) into
+side) is N_j = U_j - H_1 I1_j - H_2 I2_j, with the estimates at the line. Those residuals also hold
+the estimate's own error times the inputs, E|r_j|^2 = P_N + I_j^H C I_j (C: the estimate's
+covariance), which is removed by a few fixed-point steps. The remnant power P_N at each line
+propagates linearly (the estimate is conditioned on the measured inputs) into
 var_floor(H) = sum_k |dH/dT_u,k|^2 var(T_u,k), the derivatives by finite differences.
 ``snr_db`` = 10 log10(|H|^2 / var_floor(H)), so that 10^(-snr_db/20) is the relative standard
 error. ``std`` is the spread of the segments' own estimates, std_s(H_s)/sqrt(M), where there are
