@@ -52,6 +52,12 @@ def bode(channels: dict[str, dict], curves: Sequence[tuple[str, np.ndarray, dict
             snr = np.array(c["snr_db"])
             mag = np.abs(h)
             ph = _aligned_phase(h)
+            if curves and name in curves[0][2] and np.any(curves[0][2][name]):
+                # the estimates' phase, unwrapped along frequency, is known only up to a multiple of
+                # 360 deg: the one that puts them nearest the first curve (median difference)
+                w0, hm0 = curves[0][1], curves[0][2][name]
+                phm0 = np.interp(np.log(om), np.log(w0), _aligned_phase(hm0))
+                ph = ph - 360 * np.round(np.median(ph - phm0) / 360)
             ref = ph[0] if ph.size else None
             forcing = np.array(c["forcing"])
             for f, (marker, label) in MARKERS.items():
