@@ -209,7 +209,8 @@ def _print_fit(row: dict) -> None:
 
 @cli.command()
 @click.option("--ramps", metavar="LIST", help="Ramp rates, deg/s (default 0.5,1,3,10,inf).")
-@click.option("--conditions", metavar="LIST", help="Conditions to run, e.g. NO,MS,R3.0 (default: NO, MS and the ramps).")
+@click.option("--conditions", metavar="LIST", help="Conditions to run, e.g. NO,MS,R3.0 or ones defined in --config "
+              "(default: the defined ones, else NO, MS and the ramps).")
 @click.option("--realizations", type=int, help="Remnant realizations per condition (default 100).")
 @click.option("--estimator", type=click.Choice(["fast", "paper"]), help="Estimator (default fast).")
 @click.option("--workers", type=int, help="Local worker processes (default: all cores).")
@@ -228,14 +229,16 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
     if ramps is not None:
         cfg["ramps"] = parse_ramps(ramps)
     if conditions is not None:
-        cfg["conditions"] = [c for c in conditions.split(",") if c.strip()]
+        if isinstance(cfg.get("conditions"), list):  # the older TOML form: a list of names to run
+            cfg["select"] = cfg.pop("conditions")
+        cfg["select"] = [c.strip() for c in conditions.split(",") if c.strip()]
     for key, value in (("realizations", realizations), ("estimator", estimator), ("seed", seed)):
         if value is not None:
             cfg[key] = value
     if workers is not None and workers < 1:
         raise click.UsageError("--workers must be at least 1")
     config = SweepConfig(**cfg)
-    config.condition_specs()  # bad condition names fail here, before anything is written
+    config.check()  # bad conditions and forcing functions fail here, before anything is written
     with _progress_bar("identifications") as update:
         try:
             summary = run_sweep(config, store_path, workers, scheduler, new=new, progress=update)
@@ -299,6 +302,8 @@ def _print_summary(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from pilotsim.report import describe_forcing, format_p
+
     table = Table(title="estimates per condition (bias and std in % of the true value)", title_justify="left")
     for col in ("condition", "parameter", "n", "mean", "bias %", "std %", "D", "p", "normal"):
         table.add_column(col, justify="left" if col in ("condition", "parameter") else "right")
@@ -309,10 +314,14 @@ def _print_summary(summary: dict) -> None:
     for c, params in summary["conditions"].items():
         for k, s in params.items():
             table.add_row(c, k, str(s["n"]), f(s["mean"], ".4g"), f(s["bias_pct"], ".1f"), f(s["std_pct"], ".1f"),
-                          f(s["lilliefors_D"], ".3f"), f(s["lilliefors_p"], ".3f"),
+                          f(s["lilliefors_D"], ".3f"), format_p(s["lilliefors_p"]),
                           {True: "yes", False: "no", None: "-"}[s["normal"]])
         table.add_section()
     Console().print(table)
+    for c, d in summary.get("definitions", {}).items():
+        over = ", ".join(f"{k}={v}" for k, v in (d.get("run") or {}).items())
+        click.echo(f"{c}: target {describe_forcing(d.get('target'))}, disturbance "
+                   f"{describe_forcing(d.get('disturbance'))}" + (f", run {over}" if over else ""))
 
 
 @cli.command()

@@ -4,6 +4,8 @@
 - std_pct = 100 std / |true| (sample standard deviation, ddof = 1)
 - Lilliefors (statsmodels): D, the largest distance between the empirical distribution and a normal
   one with the sample's mean and standard deviation, and its p-value; ``normal`` is p >= alpha.
+  The p-value comes from a table that ends at 0.001: a p at that floor means p <= 0.001 and is
+  shown so (``p_text``) in the report, CSV and JSON.
 """
 
 from __future__ import annotations
@@ -16,6 +18,16 @@ import numpy as np
 
 ALPHA = 0.05
 MIN_FOR_TEST = 5
+P_FLOOR = 0.001  # smallest p-value statsmodels' Lilliefors table gives; smaller ones are clipped to it
+
+
+def at_floor(p: float | None) -> bool:
+    return p is not None and p <= P_FLOOR * (1 + 1e-9)
+
+
+def p_text(p: float | None) -> str | float | None:
+    """The p-value as a report shows it: ``"<= 0.001"`` at the table's floor, else the number."""
+    return f"<= {P_FLOOR:g}" if at_floor(p) else p
 
 
 def lilliefors(values: np.ndarray) -> tuple[float | None, float | None]:

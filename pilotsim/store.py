@@ -12,32 +12,28 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from pilotsim.errors import PilotsimError
+from pilotsim.records import FitResult
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: every FitResult field is a column; per-condition definitions in meta "conditions"
 _MAGIC = "pilotsim-results"
+_KEYS = {"condition": "TEXT", "realization": "INTEGER", "seed": "INTEGER"}
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS results (
-    condition TEXT NOT NULL,
-    realization INTEGER NOT NULL,
-    seed INTEGER NOT NULL,
-    estimates TEXT NOT NULL,
-    std_errors TEXT NOT NULL,
-    std_errors_robust TEXT NOT NULL,
-    cost REAL NOT NULL,
-    vaf REAL NOT NULL,
-    converged INTEGER NOT NULL,
-    within_bounds INTEGER NOT NULL,
-    n_evaluations INTEGER NOT NULL,
-    seconds REAL NOT NULL,
-    PRIMARY KEY (condition, realization)
-);
-"""
 
-_COLUMNS = ("condition", "realization", "seed", "estimates", "std_errors", "std_errors_robust", "cost", "vaf",
-            "converged", "within_bounds", "n_evaluations", "seconds")
-_JSON = {"estimates", "std_errors", "std_errors_robust"}
+def _sql_type(annotation) -> str:
+    return {float: "REAL", int: "INTEGER", bool: "INTEGER", str: "TEXT"}.get(annotation, "JSON")
+
+
+# The row's columns: the task's keys, then every field of FitResult (one source of truth: add a field
+# to FitResult and the store holds it). Fields that are not plain numbers or text are stored as JSON.
+_FIELDS = {name: _sql_type(f.annotation) for name, f in FitResult.model_fields.items()}
+_COLUMNS = tuple(_KEYS) + tuple(_FIELDS)
+_JSON = {n for n, t in _FIELDS.items() if t == "JSON"}
+_BOOL = {n for n, f in FitResult.model_fields.items() if f.annotation is bool}
+_SCHEMA = ("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);\n"
+           "CREATE TABLE IF NOT EXISTS results ("
+           + ", ".join(f"{c} {t} NOT NULL" for c, t in _KEYS.items()) + ", "
+           + ", ".join(f"{c} {'TEXT' if t == 'JSON' else t}" for c, t in _FIELDS.items())
+           + ", PRIMARY KEY (condition, realization));")
 
 
 class Store:
@@ -80,7 +76,7 @@ class Store:
 
     @classmethod
     def for_sweep(cls, path: str | Path, config: dict[str, Any], identity: dict[str, Any],
-                  new: bool = False) -> "Store":
+                  new: bool = False, conditions: dict[str, Any] | None = None) -> "Store":
         """Open ``path`` to run the sweep ``config``: create it, or resume it if its identity matches."""
         p = Path(path)
         if p.exists() and new:
@@ -95,8 +91,15 @@ class Store:
                 store.close()
                 raise PilotsimError(f"{p} holds a sweep with another configuration (differs in: "
                                     f"{', '.join(diff)}); use --new to replace it or --store for another file")
+            try:
+                store.check_conditions(conditions or {})
+            except PilotsimError:
+                store.close()
+                raise
             store._for_writing()
+            store._add_missing_columns()
             store.set_meta("config", config)
+            store.set_meta("conditions", {**(store.meta("conditions") or {}), **(conditions or {})})
             return store
         if not p.parent.exists():
             raise PilotsimError(f"{p}: folder {p.parent} does not exist")
@@ -109,7 +112,33 @@ class Store:
         store.set_meta("schema_version", SCHEMA_VERSION)
         store.set_meta("identity", identity)
         store.set_meta("config", config)
+        store.set_meta("conditions", conditions or {})
         return store
+
+    def check_conditions(self, conditions: dict[str, Any]) -> None:
+        """A condition the store already holds results of must keep its definition."""
+        theirs = self.meta("conditions") or {}
+        have = {c for c, _ in self.done()}
+        for name, definition in conditions.items():
+            if name in have and name in theirs and theirs[name] != definition:
+                raise PilotsimError(f"{self.path}: condition {name} holds results of another definition "
+                                    f"({theirs[name]} there, {definition} now); use --new to replace the store, "
+                                    "--store for another file, or another condition name")
+
+    def columns(self) -> list[str]:
+        return [r[1] for r in self.conn.execute("PRAGMA table_info(results)")]
+
+    def _add_missing_columns(self) -> None:
+        """A store of an older schema gets the columns FitResult has gained (empty in its old rows)."""
+        have = set(self.columns())
+        with self.conn:
+            for c, t in _FIELDS.items():
+                if c not in have:
+                    self.conn.execute(f"ALTER TABLE results ADD COLUMN {c} {'TEXT' if t == 'JSON' else t}")
+
+    def definitions(self) -> dict[str, Any]:
+        """Each condition's definition as run (target, disturbance, run overrides); empty for schema-1 stores."""
+        return self.meta("conditions") or {}
 
     def _magic(self) -> str | None:
         try:
@@ -133,22 +162,24 @@ class Store:
 
     def add(self, row: dict[str, Any]) -> None:
         """Insert one identification and commit it."""
-        values = [json.dumps(row[c]) if c in _JSON else row[c] for c in _COLUMNS]
+        values = [json.dumps(row[c]) if c in _JSON else row[c] for c in _COLUMNS]  # KeyError: not a full row
         with self.conn:
             self.conn.execute(f"INSERT OR REPLACE INTO results ({', '.join(_COLUMNS)}) "
                               f"VALUES ({', '.join('?' * len(_COLUMNS))})", values)
 
     def rows(self, condition: str | None = None) -> Iterator[dict[str, Any]]:
-        sql = f"SELECT {', '.join(_COLUMNS)} FROM results"
+        cols = [c for c in _COLUMNS if c in set(self.columns())]  # an older store lacks some
+        sql = f"SELECT {', '.join(cols)} FROM results"
         args: tuple = ()
         if condition is not None:
             sql += " WHERE condition=?"
             args = (condition,)
         for values in self.conn.execute(sql + " ORDER BY condition, realization", args):
-            row = dict(zip(_COLUMNS, values))
-            for c in _JSON:
-                row[c] = json.loads(row[c])
-            row["converged"], row["within_bounds"] = bool(row["converged"]), bool(row["within_bounds"])
+            row = dict(zip(cols, values))
+            for c in _JSON & set(row):
+                row[c] = None if row[c] is None else json.loads(row[c])
+            for c in _BOOL & set(row):
+                row[c] = None if row[c] is None else bool(row[c])
             yield row
 
     def count(self) -> int:

@@ -1,7 +1,10 @@
 """Monte-Carlo sweeps: target conditions x remnant realizations, each simulated and identified.
 
-Conditions are ``NO`` (zero target), ``MS`` (multisine target) and one ramp condition per rate
-(``R0.5``, ``R1.0``, ``R3.0``, ``R10.0``, ``Rinf``); the multisine disturbance is present in all.
+A condition is data: a name, a target forcing function, a disturbance forcing function and optional
+run overrides (:class:`Condition`). The built-in names keep their meaning: ``NO`` (zero target),
+``MS`` (multisine target) and one ramp condition per rate (``R0.5``, ``R1.0``, ``R3.0``, ``R10.0``,
+``Rinf``), all with the run's disturbance (the multisine of Table 2). A config defines more in
+``[conditions.NAME]`` tables, with any installed forcing-function plugin.
 Realization r uses the same remnant noise in every condition (common random numbers, which sharpen
 comparisons between conditions); its noise and estimator seeds come from
 ``numpy.random.SeedSequence(seed, spawn_key=(r,))`` alone, so results are bit-identical for any
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -19,7 +23,7 @@ from pathlib import Path
 from typing import Any, Callable, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_serializer, field_validator, model_validator
 
 from pilotsim import __version__
 from pilotsim.errors import PilotsimError
@@ -27,6 +31,13 @@ from pilotsim.records import ForcingSpec, RunConfig
 from pilotsim.store import Store
 
 PAPER_RAMPS = (0.5, 1.0, 3.0, 10.0, math.inf)
+# What a condition may change of the run; the model, its parameters and the seed are the sweep's.
+CONDITION_RUN_KEYS = ("controlled_element", "stick_gain", "remnant_ratio", "remnant_time_constant", "duration",
+                      "measurement_window", "fs")
+# Set per condition or per realization by the sweep: a value given in [run] would be replaced, so it is refused.
+_RUN_SET_BY_SWEEP = {"target": "a sweep sets the target per condition: define a [conditions.NAME] table instead",
+                     "seed": "a sweep sets each run's noise seed from its own seed: give seed at the top level"}
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.+-]*$")
 
 
 def condition_name(rate: float) -> str:
@@ -53,8 +64,8 @@ def parse_ramps(text: str) -> list[float]:
     return rates
 
 
-def parse_condition(name: str) -> tuple[str, ForcingSpec, float | None]:
-    """A condition name -> (canonical name, target spec, ramp rate or None)."""
+def builtin_condition(name: str) -> tuple[str, ForcingSpec, float | None] | None:
+    """A built-in condition name -> (canonical name, target spec, ramp rate or None); None if not built in."""
     n = name.strip()
     if n.upper() == "NO":
         return "NO", ForcingSpec(name="zero"), None
@@ -67,21 +78,78 @@ def parse_condition(name: str) -> tuple[str, ForcingSpec, float | None]:
             rate = None
         if rate is not None and rate > 0:
             return condition_name(rate), ForcingSpec(name="ramp", params={"rate": rate}), rate
-    raise PilotsimError(f"unknown condition {name!r} (use NO, MS or R<rate in deg/s>, e.g. R3.0 or Rinf)")
+    return None
+
+
+def parse_condition(name: str) -> tuple[str, ForcingSpec, float | None]:
+    """A built-in condition name -> (canonical name, target spec, ramp rate or None)."""
+    found = builtin_condition(name)
+    if found is None:
+        raise PilotsimError(f"unknown condition {name!r} (use NO, MS or R<rate in deg/s>, e.g. R3.0 or Rinf, "
+                            "or define it in a [conditions.NAME] table)")
+    return found
+
+
+class Condition(BaseModel):
+    """One sweep condition: target and disturbance forcing functions, optional run overrides.
+
+    ``disturbance`` None means the run's disturbance; ``run`` may change only the loop and timing
+    settings in ``CONDITION_RUN_KEYS`` (the model, its parameters and the seed belong to the sweep).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    target: ForcingSpec
+    disturbance: ForcingSpec | None = None
+    run: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("run")
+    @classmethod
+    def _run_keys(cls, v):
+        bad = sorted(set(v) - set(CONDITION_RUN_KEYS))
+        if bad:
+            raise ValueError(f"a condition's run cannot set {', '.join(bad)} (it may set "
+                             f"{', '.join(CONDITION_RUN_KEYS)})")
+        return v
 
 
 class SweepConfig(BaseModel):
-    """A sweep: which conditions, how many realizations, how each run is simulated and identified."""
+    """A sweep: which conditions, how many realizations, how each run is simulated and identified.
+
+    ``conditions`` holds definitions (``[conditions.NAME]`` tables); ``select`` the names to run
+    (built-in or defined; default: the defined ones, else NO, MS and the ramps). A list given as
+    ``conditions`` (the older form, and ``--conditions``) is a ``select``.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
     ramps: list[float] = Field(default_factory=lambda: list(PAPER_RAMPS))
-    conditions: list[str] | None = None
+    select: list[str] | None = None
+    conditions: dict[str, Condition] = Field(default_factory=dict)
     realizations: int = Field(100, ge=1, le=1_000_000)
     estimator: Literal["fast", "paper"] = "fast"
     seed: int = Field(0, ge=0)
-    run: RunConfig = Field(default_factory=RunConfig, description="base run; its target is set per condition")
+    run: RunConfig = Field(default_factory=RunConfig, description="base run; target and seed are set per task")
     ramp_params: dict[str, Any] = Field(default_factory=dict, description="extra ramp parameters (amplitude, starts)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _forms(cls, data):
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        if isinstance(data.get("conditions"), list):
+            if data.get("select") is not None:
+                raise ValueError("give the conditions to run either as a list in 'conditions' or in 'select'")
+            data["select"] = data.pop("conditions")
+        elif data.get("conditions") is None:
+            data.pop("conditions", None)
+        run = data.get("run")
+        if isinstance(run, dict):
+            for key, why in _RUN_SET_BY_SWEEP.items():
+                if key in run:
+                    raise ValueError(f"run.{key} would not be honoured ({why})")
+        return data
 
     @field_validator("ramps")
     @classmethod
@@ -90,19 +158,104 @@ class SweepConfig(BaseModel):
             raise ValueError("ramp rates must be positive (inf for steps)")
         return v
 
-    def condition_specs(self) -> dict[str, ForcingSpec]:
-        names = self.conditions if self.conditions else ["NO", "MS"] + [condition_name(r) for r in self.ramps]
-        out: dict[str, ForcingSpec] = {}
-        for n in names:
-            canon, spec, rate = parse_condition(n)
+    @field_validator("conditions")
+    @classmethod
+    def _defined(cls, v):
+        for name in v:
+            if not _NAME.match(name):
+                raise ValueError(f"condition name {name!r} must start with a letter and hold only letters, "
+                                 "digits and _.+-")
+            if builtin_condition(name) is not None:
+                raise ValueError(f"condition {name!r} is a built-in name (NO, MS, R<rate>); choose another name")
+        return v
+
+    @field_serializer("run")
+    def _dump_run(self, run: RunConfig):
+        return run.model_dump(exclude=set(_RUN_SET_BY_SWEEP))
+
+    @classmethod
+    def from_store(cls, config: dict[str, Any]) -> "SweepConfig":
+        """The config as a store holds it; stores of schema 1 kept the unused run.target and run.seed."""
+        config = dict(config)
+        if isinstance(config.get("run"), dict):
+            config["run"] = {k: v for k, v in config["run"].items() if k not in _RUN_SET_BY_SWEEP}
+        return cls(**config)
+
+    def names(self) -> list[str]:
+        if self.select:
+            return list(self.select)
+        if self.conditions:
+            return list(self.conditions)
+        return ["NO", "MS"] + [condition_name(r) for r in self.ramps]
+
+    def condition(self, name: str) -> tuple[str, Condition]:
+        """(canonical name, resolved condition): disturbance filled in from the run."""
+        n = name.strip()
+        if n in self.conditions:
+            cond = self.conditions[n]
+        else:
+            found = builtin_condition(n)
+            if found is None:
+                known = ", ".join(self.conditions) or "none"
+                raise PilotsimError(f"unknown condition {name!r} (built in: NO, MS, R<rate in deg/s> such as R3.0 "
+                                    f"or Rinf; defined in the config: {known})")
+            n, target, rate = found
             if rate is not None:
-                spec = ForcingSpec(name="ramp", params={**self.ramp_params, "rate": rate})
-            out[canon] = spec
+                target = ForcingSpec(name="ramp", params={**self.ramp_params, "rate": rate})
+            cond = Condition(target=target)
+        if cond.disturbance is None:
+            cond = cond.model_copy(update={"disturbance": self.run.disturbance})
+        return n, cond
+
+    def condition_run(self, name: str) -> RunConfig:
+        """The RunConfig of every run of condition ``name`` (seed 0: each task sets its own)."""
+        _, cond = self.condition(name)
+        data = {**self.run.model_dump(mode="json", exclude=set(_RUN_SET_BY_SWEEP)), **cond.run,
+                "target": cond.target.model_dump(), "disturbance": cond.disturbance.model_dump()}
+        from pydantic import ValidationError
+
+        from pilotsim.errors import describe_validation_error
+
+        try:
+            return RunConfig(**data)
+        except ValidationError as exc:
+            raise PilotsimError(describe_validation_error(exc, f"condition {name}")) from None
+
+    def resolved(self) -> dict[str, Condition]:
+        """Every condition to run, by canonical name, fully resolved."""
+        out: dict[str, Condition] = {}
+        for n in self.names():
+            canon, cond = self.condition(n)
+            out[canon] = cond
         return out
 
+    def condition_specs(self) -> dict[str, ForcingSpec]:
+        """Target spec per condition to run (kept for callers that need only the target)."""
+        return {n: c.target for n, c in self.resolved().items()}
+
+    def check(self) -> dict[str, RunConfig]:
+        """Resolve every condition and build each one's forcing functions, so that an unknown plugin,
+        parameter or condition fails before anything is written; the runs by condition."""
+        from pilotsim.forcing import create
+        from pilotsim.plant import parse_controlled_element
+        from pilotsim.simulate import forcing_context
+
+        runs = {n: self.condition_run(n) for n in self.resolved()}
+        for n, run in runs.items():
+            ctx = forcing_context(run, parse_controlled_element(run.controlled_element))
+            t = np.arange(int(round(run.duration * run.fs))) / run.fs
+            for what, spec in (("target", run.target), ("disturbance", run.disturbance)):
+                try:
+                    ff = create(spec.name, spec.params)
+                    ff.signal(t[:2], ctx)
+                except PilotsimError as exc:
+                    raise PilotsimError(f"condition {n}, {what}: {exc}") from None
+        return runs
+
     def identity(self) -> dict[str, Any]:
-        """What must match for a store to be resumed (realizations and conditions may grow)."""
-        d = self.model_dump(mode="json", exclude={"realizations", "conditions", "ramps"})
+        """What must match for a store to be resumed (realizations and conditions may grow; a condition
+        already in the store must keep its definition, see ``Store.check_conditions``)."""
+        d = self.model_dump(mode="json", exclude={"realizations", "conditions", "select", "ramps", "ramp_params"})
         d["pilotsim"] = __version__.split(".")[0]
         return d
 
@@ -110,7 +263,7 @@ class SweepConfig(BaseModel):
 @dataclass(frozen=True)
 class Task:
     condition: str
-    target: ForcingSpec
+    run: RunConfig
     realization: int
 
 
@@ -121,18 +274,15 @@ def seeds_for(sweep_seed: int, realization: int) -> tuple[int, int]:
 
 
 def run_task(config: SweepConfig, task: Task) -> dict[str, Any]:
-    """Simulate and identify one (condition, realization); a row for the store."""
+    """Simulate and identify one (condition, realization); a row for the store (every FitResult field)."""
     from pilotsim.identify import identify
     from pilotsim.simulate import simulate
 
     noise_seed, est_seed = seeds_for(config.seed, task.realization)
-    run = config.run.model_copy(update={"target": task.target, "seed": noise_seed})
+    run = task.run.model_copy(update={"seed": noise_seed})
     record = simulate(run)
     fit = identify(record, run.model, config.estimator, seed=est_seed)
-    return {"condition": task.condition, "realization": task.realization, "seed": noise_seed,
-            "estimates": fit.estimates, "std_errors": fit.std_errors, "std_errors_robust": fit.std_errors_robust,
-            "cost": fit.cost, "vaf": fit.vaf, "converged": fit.converged, "within_bounds": fit.within_bounds,
-            "n_evaluations": fit.n_evaluations, "seconds": fit.seconds}
+    return {"condition": task.condition, "realization": task.realization, "seed": noise_seed, **fit.model_dump()}
 
 
 class SweepInterrupted(PilotsimError):
@@ -213,7 +363,9 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
               scheduler: str | None = None, client=None, new: bool = False,
               progress: Progress | None = None) -> SweepSummary:
     """Run (or resume) a sweep into an SQLite store; every finished row is committed at once."""
-    specs = config.condition_specs()
+    runs = config.check()
+    # python mode: JSON mode would turn an infinite rate in a plugin's free-form params into null
+    conditions = {n: c.model_dump() for n, c in config.resolved().items()}
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise PilotsimError("--workers must be at least 1")
@@ -221,12 +373,13 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
     if scheduler is not None and client is None:
         own_client = client = connect_dask(scheduler)
     try:
-        store = Store.for_sweep(store_path, config.model_dump(mode="json"), config.identity(), new=new)
+        store = Store.for_sweep(store_path, config.model_dump(), config.identity(), new=new,
+                                conditions=conditions)
         with store:
             done = store.done()
-            tasks = [Task(name, spec, r) for name, spec in specs.items() for r in range(config.realizations)
+            tasks = [Task(name, run, r) for name, run in runs.items() for r in range(config.realizations)
                      if (name, r) not in done]
-            total = len(specs) * config.realizations
+            total = len(runs) * config.realizations
             already = total - len(tasks)
             count = already
             if progress:

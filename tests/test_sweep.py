@@ -231,3 +231,137 @@ def test_sweep_config_file_and_empty_store(tmp_path):
     bad.write_text("realizations = 'many'\n")
     result = CliRunner().invoke(cli, ["sweep", "--config", str(bad), "--store", str(tmp_path / "x.sqlite")])
     assert result.exit_code == 1 and "realizations" in result.output and not (tmp_path / "x.sqlite").exists()
+
+
+# -- conditions are data --------------------------------------------------------------------------
+MR_TOML = """
+select = ["MR5", "MS"]
+realizations = 2
+seed = 4
+[conditions.MR5]
+target = { name = "multiramp", params = { rate = 5, seed = 3, n_levels = 4 } }
+[conditions.SLOWD]
+target = { name = "ramp", params = { rate = 3 } }
+disturbance = { name = "multisine", params = { table = "disturbance", variance = 0.75 } }
+run = { remnant_ratio = 0.1 }
+"""
+
+
+def test_a_plugin_condition_is_swept_beside_a_builtin_and_shown_in_the_report(tmp_path):
+    pytest.importorskip("pilotsim_multiramp")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(MR_TOML)
+    store = tmp_path / "s.sqlite"
+    result = CliRunner().invoke(cli, ["sweep", "--config", str(cfg), "--store", str(store), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    rows = rows_of(store)
+    assert sorted(rows) == [("MR5", 0), ("MR5", 1), ("MS", 0), ("MS", 1)]
+    # the plugin's target was really used: same remnant (common random numbers), other estimates
+    assert rows[("MR5", 0)]["seed"] == rows[("MS", 0)]["seed"]
+    assert rows[("MR5", 0)]["estimates"] != rows[("MS", 0)]["estimates"]
+    from pilotsim.identify import identify
+    from pilotsim.simulate import simulate
+    from pilotsim.records import RunConfig, ForcingSpec
+
+    direct = simulate(RunConfig(target=ForcingSpec(name="multiramp", params={"rate": 5, "seed": 3, "n_levels": 4}),
+                                seed=rows[("MR5", 1)]["seed"]))
+    fit = identify(direct, "pool2011", seed=seeds_for(4, 1)[1])
+    assert fit.estimates == rows[("MR5", 1)]["estimates"]
+    with Store.open(store) as s:
+        defs = s.definitions()
+    assert defs["MR5"]["target"] == {"name": "multiramp", "params": {"rate": 5, "seed": 3, "n_levels": 4}}
+    assert defs["MS"]["disturbance"]["name"] == "multisine" and "SLOWD" not in defs
+    out = CliRunner().invoke(cli, ["report", str(store)])
+    assert "MR5: target multiramp(rate=5, seed=3, n_levels=4), disturbance multisine(table=disturbance)" in out.output
+    js = json.loads(CliRunner().invoke(cli, ["report", str(store), "--json"]).output)
+    assert js["definitions"]["MR5"]["target"]["name"] == "multiramp"
+    html = tmp_path / "rep"
+    assert CliRunner().invoke(cli, ["report", str(store), "-o", str(html)]).exit_code == 0
+    assert "multiramp(rate=5, seed=3, n_levels=4)" in (html / "index.html").read_text()
+
+
+def test_condition_overrides_disturbance_and_run(tmp_path):
+    cfg = SweepConfig(**{"conditions": {"SLOWD": {"target": {"name": "ramp", "params": {"rate": 3}},
+                                                  "disturbance": {"name": "zero"}, "run": {"remnant_ratio": 0.1}}}})
+    run = cfg.condition_run("SLOWD")
+    assert run.disturbance.name == "zero" and run.remnant_ratio == 0.1 and run.target.params == {"rate": 3}
+    assert cfg.names() == ["SLOWD"]
+    assert cfg.condition_run("R3.0").target == ForcingSpec_of("ramp", rate=3.0)
+
+
+def ForcingSpec_of(name, **params):
+    from pilotsim.records import ForcingSpec
+
+    return ForcingSpec(name=name, params=params)
+
+
+@pytest.mark.parametrize("toml, message", [
+    ('[run.target]\nname = "chirp"\n', "run.target would not be honoured"),
+    ('[run]\nseed = 3\n', "run.seed would not be honoured"),
+    ('[conditions.MS]\ntarget = { name = "zero" }\n', "'MS' is a built-in name"),
+    ('[conditions.X]\ntarget = { name = "nosuch" }\n', "unknown forcing function 'nosuch'"),
+    ('[conditions.X]\ntarget = { name = "ramp", params = { speed = 3 } }\n', "speed: unknown parameter"),
+    ('[conditions.X]\ntarget = { name = "ramp" }\nrun = { model = "visual-gain" }\n', "cannot set model"),
+    ('[conditions.X]\ntarget = { name = "ramp", params = { rate = 0.01 } }\n', "do not fit in the measurement"),
+    ('[conditions.X]\ntarget = { name = "ramp" }\nextra = 1\n', "extra"),
+])
+def test_bad_conditions_are_one_line_errors_and_write_nothing(tmp_path, toml, message):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(toml)
+    result = CliRunner().invoke(cli, ["sweep", "--config", str(cfg), "--store", str(tmp_path / "s.sqlite")])
+    assert_one_error(result, message)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
+
+
+def test_unknown_condition_name_lists_the_defined_ones(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[conditions.MINE]\ntarget = { name = "step" }\n')
+    result = CliRunner().invoke(cli, ["sweep", "--config", str(cfg), "--conditions", "MINE,THEIRS",
+                                      "--store", str(tmp_path / "s.sqlite")])
+    assert_one_error(result, "unknown condition 'THEIRS'")
+    assert "MINE" in result.output
+
+
+def test_resume_refuses_a_condition_whose_definition_changed(tmp_path):
+    path = tmp_path / "s.sqlite"
+    define = lambda rate: {"conditions": {"X": {"target": {"name": "ramp", "params": {"rate": rate}}}},
+                           "realizations": 1}
+    run_sweep(SweepConfig(**define(3)), path, workers=1)
+    with pytest.raises(PilotsimError, match="condition X holds results of another definition"):
+        run_sweep(SweepConfig(**define(5), select=["X"]), path, workers=1)
+    grown = run_sweep(SweepConfig(**{**define(3), "realizations": 2}), path, workers=1)
+    assert grown.ran == 1
+
+
+def test_store_columns_follow_fitresult(tmp_path):
+    from pilotsim.records import FitResult
+
+    path = tmp_path / "s.sqlite"
+    run_sweep(SweepConfig(conditions=["R10.0"], realizations=1), path, workers=1)
+    with Store.open(path) as s:
+        row = next(s.rows())
+        assert set(s.columns()) == {"condition", "realization", "seed"} | set(FitResult.model_fields)
+    FitResult(**{k: row[k] for k in FitResult.model_fields})  # a stored row is a whole FitResult
+
+
+def test_old_schema_store_is_still_read():
+    from pilotsim.report import summary_json
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    js = summary_json(example)
+    assert list(js["conditions"]) == ["NO", "MS", "R0.5", "R1.0", "R3.0", "R10.0", "Rinf"]
+    assert js["definitions"]["R3.0"]["target"] == {"name": "ramp", "params": {"rate": 3.0}}
+    assert js["conditions"]["MS"]["K_pv"]["n"] == 100
+
+
+def test_lilliefors_p_at_the_table_floor_is_shown_as_a_bound():
+    from pilotsim.report import format_p
+    from pilotsim.stats import P_FLOOR, p_text, parameter_summary
+
+    skewed = parameter_summary(np.random.default_rng(0).exponential(1, 200), 1.0)
+    assert skewed["lilliefors_p"] == pytest.approx(P_FLOOR)  # statsmodels clips p to its table's floor
+    assert p_text(skewed["lilliefors_p"]) == "<= 0.001" and format_p(skewed["lilliefors_p"]) == "<= 0.001"
+    assert p_text(0.25) == 0.25 and format_p(0.25) == "0.250"
+    from pilotsim.report import _csv_text
+
+    assert ",<= 0.001," in _csv_text({"conditions": {"C": {"P": skewed}}})

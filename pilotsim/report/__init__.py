@@ -18,7 +18,7 @@ import numpy as np
 from pilotsim.errors import PilotsimError
 from pilotsim.models import get_model
 from pilotsim.store import Store
-from pilotsim.stats import summarize
+from pilotsim.stats import p_text, summarize
 
 
 def _condition_order(names) -> list[str]:
@@ -36,18 +36,31 @@ def _condition_order(names) -> list[str]:
 
 
 def load(store_path: str | Path) -> tuple[Any, list[dict], dict[str, float], dict]:
-    """(sweep config, rows, true parameter values, summary) of a store."""
+    """(sweep config, rows, true parameter values, summary) of a store; the summary also holds each
+    condition's definition as run (``summary["definitions"]``)."""
     from pilotsim.sweep import SweepConfig
 
     with Store.open(store_path) as store:
-        config = SweepConfig(**store.meta("config"))
+        config = SweepConfig.from_store(store.meta("config"))
         rows = list(store.rows())
+        stored = store.definitions()
     if not rows:
         raise PilotsimError(f"{store_path}: the store holds no results yet (run pilotsim sweep first)")
     model = get_model(config.run.model)
     truth = model.as_dict(model.vector(config.run.params))
     order = _condition_order({r["condition"] for r in rows})
-    return config, rows, truth, summarize(rows, truth, order)
+    summary = summarize(rows, truth, order)
+    summary["definitions"] = {c: stored.get(c) or config.condition(c)[1].model_dump()
+                              for c in summary["conditions"]}
+    return config, rows, truth, summary
+
+
+def describe_forcing(spec: dict | None) -> str:
+    """'ramp(rate=3.0)': a forcing spec in one short line."""
+    if not spec:
+        return "-"
+    params = ", ".join(f"{k}={v}" for k, v in (spec.get("params") or {}).items())
+    return f"{spec['name']}({params})"
 
 
 def _clean(obj):
@@ -62,12 +75,15 @@ def _clean(obj):
 
 
 def summary_json(store_path) -> dict:
+    """Per condition and parameter: mean, bias, spread, Lilliefors D and p ("<= 0.001" at the table's
+    floor), n, normal; ``definitions``: each condition's target, disturbance and run overrides."""
     _, _, _, summary = load(store_path)
-    return _clean({"conditions": {c: {k: {f: v for f, v in s.items() if f in
-                                           ("mean", "bias_pct", "std_pct", "lilliefors_D", "lilliefors_p", "n",
-                                            "normal")}
+    return _clean({"conditions": {c: {k: {f: (p_text(v) if f == "lilliefors_p" else v) for f, v in s.items()
+                                           if f in ("mean", "bias_pct", "std_pct", "lilliefors_D", "lilliefors_p",
+                                                    "n", "normal")}
                                       for k, s in params.items()}
-                                  for c, params in summary["conditions"].items()}})
+                                  for c, params in summary["conditions"].items()},
+                   "definitions": summary["definitions"]})
 
 
 def _csv_text(summary: dict) -> str:
@@ -78,7 +94,7 @@ def _csv_text(summary: dict) -> str:
     for c, params in summary["conditions"].items():
         for k, s in params.items():
             w.writerow([c, k, s["true"], s["n"], s["mean"], s["bias_pct"], s["std_pct"], s["lilliefors_D"],
-                        s["lilliefors_p"], s["normal"]])
+                        p_text(s["lilliefors_p"]), s["normal"]])
     return buf.getvalue()
 
 
@@ -86,6 +102,24 @@ def _fmt(v, spec=".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     return format(v, spec)
+
+
+def format_p(p) -> str:
+    """A Lilliefors p-value for a table: '<= 0.001' at the table's floor."""
+    shown = p_text(p)
+    return shown if isinstance(shown, str) else _fmt(shown, ".3f")
+
+
+def _condition_run(config, definition: dict):
+    """The RunConfig of a condition from its stored definition."""
+    from pilotsim.records import RunConfig
+
+    run = config.run.model_dump(mode="json")
+    run.update(definition.get("run") or {})
+    run["target"] = definition["target"]
+    if definition.get("disturbance"):
+        run["disturbance"] = definition["disturbance"]
+    return RunConfig(**run)
 
 
 def write_report(store_path: str | Path, out_dir: str | Path, progress=None) -> Path:
@@ -100,10 +134,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, progress=None) -> 
         raise PilotsimError(f"{out}: folder {out.parent} does not exist")
     conds = list(summary["conditions"])
     params = list(truth)
-    specs_all = config.condition_specs()
-    from pilotsim.sweep import parse_condition
+    from pilotsim.records import ForcingSpec
 
-    specs = {c: specs_all.get(c) or parse_condition(c)[1] for c in conds}
+    specs = {c: ForcingSpec(**summary["definitions"][c]["target"]) for c in conds}
     figs: dict[str, tuple[str, bytes]] = {}
     steps = len(params) + 4
     done = 0
@@ -135,10 +168,13 @@ def write_report(store_path: str | Path, out_dir: str | Path, progress=None) -> 
     trace_conds = [c for c in ("MS", "R1.0") if c in specs] or conds[:1]
     for c in trace_conds:
         figs[f"traces_{c}"] = (f"Example time traces, {c} (cf. Figs. 9-10)",
-                               figures.time_traces(config, specs, c, seeds_for(config.seed, 0)[0]))
+                               figures.time_traces(_condition_run(config, summary["definitions"][c]), c,
+                                                   seeds_for(config.seed, 0)[0]))
     tick()
 
-    summary_clean = _clean(summary)
+    summary_clean = _clean({**summary, "conditions": {
+        c: {k: {**s, "lilliefors_p": p_text(s["lilliefors_p"])} for k, s in ps.items()}
+        for c, ps in summary["conditions"].items()}})
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
         tmpd = Path(tmp)
         (tmpd / "figures").mkdir()
@@ -169,7 +205,16 @@ def _html(config, rows, summary, figs, store_path) -> str:
             table.append(f"<tr{' class=first' if i == 0 else ''}><td>{c}</td><td>{k}</td><td>{_fmt(s['true'])}</td><td>{s['n']}</td>"
                          f"<td>{_fmt(s['mean'], '.4g')}</td><td>{_fmt(s['bias_pct'], '.1f')}</td>"
                          f"<td>{_fmt(s['std_pct'], '.1f')}</td><td>{_fmt(s['lilliefors_D'], '.3f')}</td>"
-                         f"<td>{_fmt(s['lilliefors_p'], '.3f')}</td><td>{normal}</td></tr>")
+                         f"<td>{format_p(s['lilliefors_p'])}</td><td>{normal}</td></tr>")
+    table.append("</tbody></table>")
+    table.append("<h2>Conditions</h2><table><thead><tr><th>condition</th><th>target</th><th>disturbance</th>"
+                 "<th>run overrides</th></tr></thead><tbody>")
+    for c in conds:
+        d = summary["definitions"][c]
+        table.append(f"<tr><td>{html.escape(c)}</td><td>{html.escape(describe_forcing(d.get('target')))}</td>"
+                     f"<td>{html.escape(describe_forcing(d.get('disturbance')))}</td>"
+                     f"<td>{html.escape(', '.join(f'{k}={v}' for k, v in (d.get('run') or {}).items()) or '-')}"
+                     "</td></tr>")
     table.append("</tbody></table>")
     sections = []
     for name, (title, data) in figs.items():

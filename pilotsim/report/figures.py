@@ -148,9 +148,10 @@ def band_powers(config, specs: dict) -> tuple[bytes, dict[str, list[float]], lis
     return png(fig), powers, [float(c) for c in centres]
 
 
-def time_traces(config, specs: dict, condition: str, seed: int, seconds: float = 60.0) -> bytes:
-    """Figs. 9-10: f_t and x; u and n; e, for the first 60 s of one simulated run (degrees)."""
-    run = config.run.model_copy(update={"target": specs[condition], "seed": seed})
+def time_traces(run, condition: str, seed: int, seconds: float = 60.0) -> bytes:
+    """Figs. 9-10: f_t and x; u and n; e, for the first 60 s of one simulated run (degrees) of the
+    condition's RunConfig ``run``."""
+    run = run.model_copy(update={"seed": seed})
     rec = simulate(run)
     k = rec.t <= seconds
     deg = np.rad2deg
