@@ -403,6 +403,30 @@ def _print_diagnosis(d) -> None:
         console.print(f"validation on {v['file']}: {v['model']} VAF {v['vaf']:.2f} %")
 
 
+@cli.command()
+@click.option("--conditions", metavar="LIST", help="Conditions to predict, built in or defined in --config "
+              "(default: the config's, else NO, MS and the ramps).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False),
+              help="TOML sweep config ([conditions.NAME], [run]; [design] for --optimize).")
+@click.option("--model", metavar="NAME", help="Pilot model preset (default: pool2011).")
+@click.option("--param", multiple=True, metavar="KEY=VALUE", help="True pilot parameter, e.g. K_pv=1.3; repeatable.")
+@click.option("--compare", "compare", type=click.Path(dir_okay=False),
+              help="Set the prediction beside the Monte-Carlo spread of this sweep store.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@_errors
+def design(conditions, config_file, model, param, compare, as_json) -> None:
+    """Predicted standard deviation of every parameter per condition, without Monte Carlo."""
+    from pilotsim.design import run_design
+
+    names = [c.strip() for c in conditions.split(",") if c.strip()] if conditions else None
+    result = run_design(load_toml(config_file), names, model, parse_pairs(param, "--param") if param else None,
+                        compare)
+    if as_json:
+        click.echo(json.dumps(result["json"]))
+    else:
+        click.echo(result["text"])
+
+
 def main() -> None:
     cli(prog_name="pilotsim")
 
