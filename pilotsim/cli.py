@@ -413,11 +413,31 @@ def _print_diagnosis(d) -> None:
 @click.option("--compare", "compare", type=click.Path(dir_okay=False),
               help="Set the prediction beside the Monte-Carlo spread of this sweep store.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--optimize", is_flag=True, help="Search forcing-function numbers for the lowest predicted criterion.")
+@click.option("--vary", multiple=True, metavar="KEY=LOW:HIGH",
+              help="With --optimize: a number to search, e.g. target.rate=1:20 or disturbance.amplitudes.3=0.01:5.")
+@click.option("--start", metavar="COND", help="With --optimize: the condition to start from (default Rinf).")
+@click.option("--reference", metavar="COND", help="With --optimize: variances may not exceed this condition's "
+              "(default: the best paper condition).")
+@click.option("--focus", metavar="LIST", help="With --optimize: parameters of the criterion, e.g. T_L,K_pm (default all).")
+@click.option("--name", metavar="NAME", help="With --optimize: the designed condition's name (default OPT).")
+@click.option("--max-seconds", type=float, help="With --optimize: time budget, s (default 100).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="With --optimize: write the sweep config (TOML).")
 @_errors
-def design(conditions, config_file, model, param, compare, as_json) -> None:
+def design(conditions, config_file, model, param, compare, as_json, optimize, vary, start, reference, focus, name,
+           max_seconds, output) -> None:
     """Predicted standard deviation of every parameter per condition, without Monte Carlo."""
-    from pilotsim.design import run_design
+    from pilotsim.design import run_design, run_optimize
 
+    if optimize:
+        with _progress_bar("designs evaluated") as update:
+            result = run_optimize(load_toml(config_file), list(vary), start, reference, focus, name, max_seconds,
+                                  model, parse_pairs(param, "--param") if param else None, output,
+                                  lambda n, best, ref, total: update(n, total))
+        click.echo(json.dumps(result["json"]) if as_json else result["text"])
+        return
+    if vary or start or reference or focus or name or max_seconds or output:
+        raise click.UsageError("--vary, --start, --reference, --focus, --name, --max-seconds and -o need --optimize")
     names = [c.strip() for c in conditions.split(",") if c.strip()] if conditions else None
     result = run_design(load_toml(config_file), names, model, parse_pairs(param, "--param") if param else None,
                         compare)

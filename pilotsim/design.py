@@ -30,6 +30,7 @@ See docs/design.md.
 from __future__ import annotations
 
 import math
+import re
 import time
 from typing import Any, Callable
 
@@ -39,7 +40,6 @@ from pydantic import BaseModel, ConfigDict
 
 from pilotsim.errors import PilotsimError
 
-HESSIAN = True
 COND_LIMIT = 1e8  # condition number of the scaled information matrix above which a condition is flagged
 REL_STD_LIMIT = 1.0  # a predicted std above 100 % of the true value: a linearised prediction means nothing
 
@@ -168,19 +168,7 @@ def predict_run(run, model=None, seconds_start: float | None = None) -> Conditio
     q_nn = nw * (np.real((A * (phi_n * full)) @ np.conj(A).T) + np.real((A * (np.conj(B) ** 2 * full)) @ A.T)) / nfft
     m_an = nw * np.real((A * np.conj(B)[None, :] * full).sum(axis=1)) / nfft
 
-    # The Hessian's residual term E[sum_t n_t d^2 u_hat_t / dtheta^2]: only its remnant-driven part has a mean.
-    hess = np.zeros((p, p))
-    if HESSIAN:
-        for j in range(p):
-            h = 1e-6 * max(abs(theta[j]), 1e-3)
-            up, dn = theta.copy(), theta.copy()
-            up[j] += h
-            dn[j] -= h
-            ju, jdn = model.jacobian(omega, up), model.jacobian(omega, dn)
-            A2 = sum((ju[k] - jdn[k]) / (2 * h) * inputs[k][None, :] for k in model.inputs)  # (p, m): d A_i / d theta_j
-            hess[:, j] = nw * np.real((A2 * np.conj(B)[None, :] * full).sum(axis=1)) / nfft
-        hess = (hess + hess.T) / 2
-    info = r_det + r_nn - hess
+    info = r_det + r_nn
     q = q_det + q_nn
     scale = np.sqrt(np.diag(info))
     names = model.names
@@ -377,3 +365,435 @@ def run_design(data: dict[str, Any], names: list[str] | None = None, model: str 
     design = design_conditions(config, names)
     comparison = compare_with_store(design, compare) if compare else None
     return {"design": design, "json": design_json(design, comparison), "text": design_text(design, comparison)}
+
+
+# -- optimisation ------------------------------------------------------------------------------------
+class Vary(BaseModel):
+    """One searched number: ``target.PARAM`` or ``target.PARAM.INDEX`` (likewise ``disturbance.``) in [lower, upper].
+
+    The search runs on log(value) where lower > 0 and upper / lower >= 10 (amplitudes, rates), else linearly.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    key: str
+    lower: float
+    upper: float
+
+    @property
+    def parts(self) -> tuple[str, str, int | None]:
+        bits = self.key.split(".")
+        if len(bits) not in (2, 3) or bits[0] not in ("target", "disturbance") or not bits[1]:
+            raise PilotsimError(f"vary {self.key!r}: use target.PARAM, target.PARAM.INDEX or disturbance.PARAM[.INDEX]")
+        index = None
+        if len(bits) == 3:
+            if not bits[2].isdigit():
+                raise PilotsimError(f"vary {self.key!r}: {bits[2]!r} is not a list index")
+            index = int(bits[2])
+        return bits[0], bits[1], index
+
+    @property
+    def log(self) -> bool:
+        return self.lower > 0 and self.upper / self.lower >= 10
+
+
+def parse_vary(text: str) -> Vary:
+    """'target.rate=1:20' -> Vary."""
+    key, sep, rng = text.partition("=")
+    lo, sep2, hi = rng.partition(":")
+    try:
+        if not sep or not sep2:
+            raise ValueError
+        return make_vary(key.strip(), float(lo), float(hi))
+    except ValueError:
+        raise PilotsimError(f"--vary expects KEY=LOW:HIGH, e.g. target.rate=1:20, got {text!r}") from None
+
+
+def make_vary(key: str, lower: float, upper: float) -> Vary:
+    if not (math.isfinite(lower) and math.isfinite(upper)) or not lower < upper:
+        raise PilotsimError(f"vary {key}: the range [{lower:g}, {upper:g}] must be finite with low < high")
+    v = Vary(key=key, lower=lower, upper=upper)
+    v.parts  # noqa: B018 - checks the key
+    return v
+
+
+class OptimizeResult(BaseModel):
+    """What ``design --optimize`` found: the designed condition against the reference, both predicted."""
+
+    model_config = ConfigDict(extra="forbid")
+    model: str
+    name: str
+    start: str
+    reference: str
+    criterion: str
+    focus: list[str]
+    values: dict[str, float]  # the searched numbers at the best design
+    designed: dict[str, Any]  # the condition's definition (target, disturbance, run)
+    prediction: ConditionPrediction
+    reference_prediction: ConditionPrediction
+    start_prediction: ConditionPrediction
+    criterion_value: float
+    reference_criterion: float
+    evaluations: int
+    seconds: float
+    interrupted: bool
+    toml: str
+
+
+def _criterion(pred: ConditionPrediction, focus: list[str]) -> float:
+    """Mean relative variance (std / true)^2 over the focus parameters."""
+    return float(np.mean([(pred.parameters[k].std / abs(pred.parameters[k].true)) ** 2 for k in focus]))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise PilotsimError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_value(k)
+
+
+def to_toml(data: dict[str, Any], header: str = "") -> str:
+    """A small TOML writer for sweep configs: top-level keys, then [tables] (one level of sub-tables)."""
+    lines = [f"# {ln}" for ln in header.splitlines()]
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    for k, v in data.items():
+        if k not in tables:
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    for k, v in tables.items():
+        flat = {a: b for a, b in v.items() if not (isinstance(b, dict) and k == "conditions")}
+        if flat:
+            lines += ["", f"[{_toml_key(k)}]"] + [f"{_toml_key(a)} = {_toml_value(b)}" for a, b in flat.items()]
+        if k == "conditions":
+            for name, cond in v.items():
+                lines += ["", f"[conditions.{_toml_key(name)}]"]
+                lines += [f"{_toml_key(a)} = {_toml_value(b)}" for a, b in cond.items() if b not in (None, {})]
+    return "\n".join(lines) + "\n"
+
+
+def _with_values(cond, varies: list[Vary], values: np.ndarray):
+    """The condition with the searched numbers set."""
+    specs = {"target": cond.target.model_dump(), "disturbance": cond.disturbance.model_dump()}
+    for v, x in zip(varies, values):
+        which, param, index = v.parts
+        params = specs[which]["params"]
+        if index is None:
+            params[param] = float(x)
+        else:
+            lst = list(params[param])
+            lst[index] = float(x)
+            params[param] = lst
+    from pilotsim.records import ForcingSpec
+
+    return cond.model_copy(update={"target": ForcingSpec(**specs["target"]),
+                                   "disturbance": ForcingSpec(**specs["disturbance"])})
+
+
+def _start_values(cond, varies: list[Vary]) -> np.ndarray:
+    """The start condition's value of each searched number (its forcing function's default where not given)."""
+    from pilotsim.forcing import get_class
+
+    x = []
+    for v in varies:
+        which, param, index = v.parts
+        spec = getattr(cond, which)
+        cls = get_class(spec.name)
+        fields = getattr(cls.Params, "model_fields", {})
+        if param not in fields:
+            raise PilotsimError(f"vary {v.key}: forcing function {spec.name!r} has no parameter {param!r} "
+                                f"(it has {', '.join(fields) or 'none'})")
+        value = spec.params.get(param, fields[param].default)
+        if index is not None:
+            if not isinstance(value, (list, tuple)):
+                raise PilotsimError(f"vary {v.key}: {spec.name}.{param} has no list value in the start condition; "
+                                    "give the whole list there")
+            if index >= len(value):
+                raise PilotsimError(f"vary {v.key}: index {index} beyond the {len(value)} values of {param}")
+            value = value[index]
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            value = (v.lower + v.upper) / 2
+        x.append(min(max(float(value), v.lower), v.upper))
+    return np.array(x)
+
+
+def _check_ranges(cond, varies: list[Vary], x0: np.ndarray) -> None:
+    """Each range's ends must be values the forcing function accepts (its own parameter rules)."""
+    from pydantic import ValidationError
+
+    from pilotsim.errors import describe_validation_error
+    from pilotsim.forcing import get_class
+
+    for i, v in enumerate(varies):
+        for end in (v.lower, v.upper):
+            x = x0.copy()
+            x[i] = end
+            trial = _with_values(cond, varies, x)
+            spec = getattr(trial, v.parts[0])
+            try:
+                get_class(spec.name).Params(**spec.params)
+            except ValidationError as exc:
+                raise PilotsimError(f"vary {v.key}={v.lower:g}:{v.upper:g}: {end:g} is outside what {spec.name!r} "
+                                    f"accepts ({describe_validation_error(exc)})") from None
+
+
+def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str | None = None,
+             reference: str | None = None, focus: list[str] | None = None, name: str | None = None,
+             max_seconds: float | None = None, max_evaluations: int | None = None, model: str | None = None,
+             params: dict[str, float] | None = None,
+             progress: Callable[[int, float, float], None] | None = None) -> OptimizeResult:
+    """Search the given forcing-function numbers for the lowest predicted criterion (see docs/design.md).
+
+    Settings come from the arguments, else from the config's ``[design]`` table. Constraints: target
+    and disturbance variance over the window no higher than the reference condition's (default: the
+    paper condition with the lowest predicted criterion), and every rule of the forcing functions
+    themselves (a design they refuse, e.g. ramps outside the measurement window, is infeasible).
+    Ctrl-C (KeyboardInterrupt) ends the search and keeps the best design so far.
+    """
+    from scipy.optimize import minimize
+
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model
+    from pilotsim.sweep import PAPER_RAMPS, condition_name
+
+    config, table = load_design_config(data, model, params)
+    known = {"vary", "start", "reference", "focus", "name", "max_seconds", "max_evaluations"}
+    extra = sorted(set(table) - known)
+    if extra:
+        raise PilotsimError(f"[design]: unknown key(s) {', '.join(extra)} (known: {', '.join(sorted(known))})")
+    if varies is None or not varies:
+        raw = table.get("vary") or {}
+        if not isinstance(raw, dict):
+            raise PilotsimError("[design] vary must be a table of KEY = [LOW, HIGH]")
+        varies = []
+        for k, r in raw.items():
+            if not (isinstance(r, list) and len(r) == 2 and all(isinstance(a, (int, float)) for a in r)):
+                raise PilotsimError(f"[design.vary] {k}: give [LOW, HIGH], got {r!r}")
+            varies.append(make_vary(k, float(r[0]), float(r[1])))
+    if not varies:
+        raise PilotsimError("--optimize needs something to vary (--vary KEY=LOW:HIGH or [design.vary])")
+    start = start or table.get("start") or "Rinf"
+    name = name or table.get("name") or "OPT"
+    max_seconds = float(max_seconds or table.get("max_seconds") or 100.0)
+    max_evaluations = int(max_evaluations or table.get("max_evaluations") or 2000)
+    if not max_seconds > 0 or max_evaluations < 1:
+        raise PilotsimError("max_seconds must be positive and max_evaluations at least 1")
+    from pilotsim.sweep import builtin_condition
+
+    if builtin_condition(name) is not None or name in config.conditions:
+        raise PilotsimError(f"design name {name!r} is already a condition; choose another (--name)")
+    t0 = time.perf_counter()
+    start_name, start_cond = config.condition(start)
+    run0 = config.condition_run(start_name)
+    model_obj = build_model(run0, parse_controlled_element(run0.controlled_element))
+    focus = list(focus or table.get("focus") or model_obj.names)
+    bad = [k for k in focus if k not in model_obj.names]
+    if bad:
+        raise PilotsimError(f"--focus: model {model_obj.name!r} has no parameter(s) {', '.join(bad)} "
+                            f"(it has {', '.join(model_obj.names)})")
+    keys = [v.key for v in varies]
+    if len(set(keys)) != len(keys):
+        raise PilotsimError("--vary: a key is given twice")
+
+    def predict_cond(cond_name: str, cond) -> ConditionPrediction:
+        run = config.condition_run(cond_name) if cond is None else _run_of(config, cond)
+        return predict_run(run, model_obj)
+
+    # Reference: the paper condition with the lowest predicted criterion unless named.
+    reference = reference or table.get("reference")
+    if reference:
+        ref_name, _ = config.condition(reference)
+        ref_pred = predict_cond(ref_name, None)
+    else:
+        best = None
+        for cand in ["MS"] + [condition_name(r) for r in PAPER_RAMPS]:
+            pr = predict_cond(cand, None)
+            if pr.identifiable and (best is None or _criterion(pr, focus) < best[2]):
+                best = (cand, pr, _criterion(pr, focus))
+        ref_name, ref_pred = best[0], best[1]
+    ref_crit = _criterion(ref_pred, focus)
+    x0 = _start_values(start_cond, varies)
+    _check_ranges(start_cond, varies, x0)
+    lo = np.array([math.log(v.lower) if v.log else v.lower for v in varies])
+    hi = np.array([math.log(v.upper) if v.log else v.upper for v in varies])
+    is_log = np.array([v.log for v in varies])
+
+    def values_of(z: np.ndarray) -> np.ndarray:
+        y = lo + np.clip(z, 0, 1) * (hi - lo)
+        return np.where(is_log, np.exp(y), y)
+
+    z0 = ((np.where(is_log, np.log(x0), x0)) - lo) / (hi - lo)
+    state = {"n": 0, "best": None, "best_z": None, "best_pred": None, "start_pred": None}
+    penalty = 1e3 * ref_crit
+
+    class _Stop(Exception):
+        pass
+
+    def objective(z: np.ndarray) -> float:
+        if state["n"] >= max_evaluations or time.perf_counter() - t0 > max_seconds:
+            raise _Stop
+        state["n"] += 1
+        cond = _with_values(start_cond, varies, values_of(z))
+        try:
+            pred = predict_run(_run_of(config, cond), model_obj)
+        except PilotsimError:
+            return penalty  # a rule of the forcing functions (or the loop) refuses this design
+        over = max(pred.target_variance / max(ref_pred.target_variance, 1e-300),
+                   pred.disturbance_variance / max(ref_pred.disturbance_variance, 1e-300))
+        if state["start_pred"] is None:
+            state["start_pred"] = pred
+        if over > 1 + 1e-9 or not pred.identifiable:
+            return penalty * (1 + over)
+        crit = _criterion(pred, focus)
+        if state["best"] is None or crit < state["best"]:
+            state.update(best=crit, best_z=np.array(z, float), best_pred=pred)
+        if progress:
+            progress(state["n"], state["best"], ref_crit)
+        return crit
+
+    interrupted = False
+    try:
+        objective(z0)
+        z = z0
+        for _ in range(20):  # Powell from the best point until it stops improving
+            before = state["best"]
+            res = minimize(objective, state["best_z"] if state["best_z"] is not None else z, method="Powell",
+                           bounds=[(0.0, 1.0)] * len(varies), options={"xtol": 1e-3, "ftol": 1e-4})
+            z = res.x
+            if before is not None and state["best"] is not None and state["best"] > before * (1 - 1e-3):
+                break
+    except _Stop:
+        pass
+    except KeyboardInterrupt:
+        interrupted = True
+    if state["best"] is None:
+        raise PilotsimError(f"no design within the ranges meets the constraints (target variance <= "
+                            f"{ref_pred.target_variance:.4g} deg^2 and disturbance variance <= "
+                            f"{ref_pred.disturbance_variance:.4g} deg^2 of {ref_name}, and the forcing functions' "
+                            "own rules); widen the ranges or choose another start")
+    best_vals = values_of(state["best_z"])
+    designed = _with_values(start_cond, varies, best_vals)
+    definition = designed.model_dump()
+    out = _output_config(config, name, definition, ref_name)
+    header = (f"Designed by pilotsim design --optimize: condition {name} (from {start_name}) against {ref_name}.\n"
+              f"Predicted mean relative std {state['best_pred'].mean_rel_std_pct:.2f} % against "
+              f"{ref_pred.mean_rel_std_pct:.2f} % ({ref_name}).\n"
+              f"Run it: pilotsim sweep --config THIS_FILE --seed S")
+    text = to_toml(out, header)
+    import tomllib
+
+    from pilotsim.sweep import SweepConfig
+
+    SweepConfig(**tomllib.loads(text)).check()  # the file runs as written
+    return OptimizeResult(model=model_obj.name, name=name, start=start_name, reference=ref_name, criterion="mean relative variance",
+                          focus=focus, values={v.key: float(x) for v, x in zip(varies, best_vals)},
+                          designed=definition, prediction=state["best_pred"], reference_prediction=ref_pred,
+                          start_prediction=state["start_pred"] or state["best_pred"],
+                          criterion_value=state["best"], reference_criterion=ref_crit, evaluations=state["n"],
+                          seconds=time.perf_counter() - t0, interrupted=interrupted, toml=text)
+
+
+def _run_of(config, cond):
+    """The RunConfig of a (possibly new) condition in this sweep config."""
+    trial = config.model_copy(update={"conditions": {**config.conditions, "_TRIAL": cond}})
+    return trial.condition_run("_TRIAL")
+
+
+def _output_config(config, name: str, definition: dict[str, Any], reference: str) -> dict[str, Any]:
+    """A sweep config holding the designed condition and the reference, with the run settings of ``config``."""
+    out: dict[str, Any] = {"select": [name, reference], "realizations": config.realizations}
+    if config.estimator != "fast":
+        out["estimator"] = config.estimator
+    if config.ramp_params:
+        out["ramp_params"] = config.ramp_params
+    from pilotsim.records import RunConfig
+
+    run = config.run.model_dump(exclude={"target", "seed"})
+    default = RunConfig().model_dump(exclude={"target", "seed"})
+    run = {k: v for k, v in run.items() if v != default.get(k)}
+    if run:
+        out["run"] = run
+    conds = {name: {k: v for k, v in definition.items() if v not in (None, {})}}
+    if reference in config.conditions:
+        conds[reference] = config.conditions[reference].model_dump(exclude_none=True)
+    out["conditions"] = conds
+    return out
+
+
+def optimize_text(res: OptimizeResult) -> str:
+    """The designed condition against the reference and the start, parameter by parameter."""
+    lines = [f"{res.name}: predicted mean relative std {res.prediction.mean_rel_std_pct:.2f} % against "
+             f"{res.reference_prediction.mean_rel_std_pct:.2f} % for {res.reference} "
+             f"({100 * (1 - res.prediction.mean_rel_std_pct / res.reference_prediction.mean_rel_std_pct):+.1f} % "
+             f"better); criterion {res.criterion_value:.4g} against {res.reference_criterion:.4g}; "
+             f"{res.evaluations} designs in {res.seconds:.1f} s" + (" (interrupted: best so far)" if res.interrupted
+                                                                     else "")]
+    lines.append(f"variances over the window, deg^2: target {res.prediction.target_variance:.4g} "
+                 f"(<= {res.reference_prediction.target_variance:.4g}), disturbance "
+                 f"{res.prediction.disturbance_variance:.4g} (<= {res.reference_prediction.disturbance_variance:.4g})")
+    lines.append(f"{'parameter':10s} {res.reference + ' %':>10s} {res.name + ' %':>10s} {'change':>8s}")
+    for k, p in res.prediction.parameters.items():
+        r = res.reference_prediction.parameters[k].std_pct
+        change = 100 * (p.std_pct / r - 1)
+        lines.append(f"{k:10s} {r:10.2f} {p.std_pct:10.2f} {change:+7.1f}%" + ("  (worse)" if change > 0 else ""))
+    lines.append("searched numbers: " + ", ".join(f"{k}={v:.4g}" for k, v in res.values.items()))
+    return "\n".join(lines)
+
+
+def run_optimize(data, vary: list[str], start, reference, focus, name, max_seconds, model, params, output,
+                 progress=None) -> dict[str, Any]:
+    """``pilotsim design --optimize``: search, then write the TOML (atomically) if ``output`` is given."""
+    from pathlib import Path
+
+    varies = [parse_vary(v) for v in vary] if vary else None
+    focus_list = [f.strip() for f in focus.split(",") if f.strip()] if isinstance(focus, str) else focus
+    if output is not None and not Path(output).parent.exists():
+        raise PilotsimError(f"{output}: folder {Path(output).parent} does not exist")
+    budget: dict[str, int] = {}
+
+    def prog(n, best, ref):
+        if progress:
+            progress(n, best, ref, budget["total"])
+
+    budget["total"] = int((data.get("design") or {}).get("max_evaluations") or 2000)
+    res = optimize(data, varies, start, reference, focus_list, name, max_seconds, None, model, params, prog)
+    text = optimize_text(res)
+    if output is not None:
+        from pilotsim.io import atomic_write
+
+        blob = res.toml.encode()
+        atomic_write(Path(output), lambda fh: fh.write(blob))
+        text += f"\nwrote {output}"
+    return {"result": res, "json": design_json_opt(res), "text": text}
+
+
+def design_json_opt(res: OptimizeResult) -> dict[str, Any]:
+    d = res.model_dump()
+    d.pop("toml")
+    both = Design(model=res.model, conditions={res.name: res.prediction, res.reference: res.reference_prediction})
+    return design_json(both) | {"optimize": _clean(d)}
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
