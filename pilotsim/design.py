@@ -85,6 +85,21 @@ def _spectrum_sum(f: np.ndarray, nfft: int) -> np.ndarray:
     return np.real(f @ w) / nfft if f.ndim == 1 else np.real(f @ w) / nfft
 
 
+def _toeplitz_quadratic(jac: np.ndarray, fs: float, spectrum: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """J^T Sigma J for Sigma the Toeplitz covariance of a stationary noise of power spectrum
+    ``spectrum(omega)`` (per sample: its autocovariance is the inverse DFT), by zero-padded FFTs."""
+    from pilotsim.models import rfft_omega
+
+    n = jac.shape[0]
+    L = sfft.next_fast_len(2 * n)
+    JF = sfft.rfft(jac, L, axis=0)
+    weights = np.full(L // 2 + 1, 2.0)
+    weights[0] = 1.0
+    if L % 2 == 0:
+        weights[-1] = 1.0
+    return np.real((np.conj(JF) * (spectrum(rfft_omega(L, fs)) * weights)[:, None]).T @ JF) / L
+
+
 def predict_run(run, model=None, seconds_start: float | None = None) -> ConditionPrediction:
     """The predicted covariance of output-error estimates for one RunConfig (true parameters: run.params)."""
     from pilotsim.forcing import create
@@ -145,15 +160,8 @@ def predict_run(run, model=None, seconds_start: float | None = None) -> Conditio
     problem = Problem(record, model, initial="zero")
     jd = problem.jacobian(theta)  # (N, p)
     p = jd.shape[1]
-    L = sfft.next_fast_len(2 * nw)
-    JF = sfft.rfft(jd, L, axis=0)  # (L/2+1, p)
-    omega_l = rfft_omega(L, run.fs)
-    phi_l = np.abs(gain / (1 + run.remnant_time_constant * 1j * omega_l) ** REMNANT_ORDER) ** 2
-    weights = np.full(omega_l.size, 2.0)
-    weights[0] = 1.0
-    if L % 2 == 0:
-        weights[-1] = 1.0
-    q_det = np.real((np.conj(JF) * (phi_l * weights)[:, None]).T @ JF) / L
+    q_det = _toeplitz_quadratic(jd, run.fs, lambda om: np.abs(
+        gain / (1 + run.remnant_time_constant * 1j * om) ** REMNANT_ORDER) ** 2)
     r_det = jd.T @ jd
 
     # Remnant-driven regressors: A_i = sum_k dH_k/dtheta_i S_k B.
@@ -403,9 +411,10 @@ def parse_vary(text: str) -> Vary:
     try:
         if not sep or not sep2:
             raise ValueError
-        return make_vary(key.strip(), float(lo), float(hi))
+        low, high = float(lo), float(hi)
     except ValueError:
         raise PilotsimError(f"--vary expects KEY=LOW:HIGH, e.g. target.rate=1:20, got {text!r}") from None
+    return make_vary(key.strip(), low, high)
 
 
 def make_vary(key: str, lower: float, upper: float) -> Vary:
@@ -622,9 +631,14 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
     else:
         best = None
         for cand in ["MS"] + [condition_name(r) for r in PAPER_RAMPS]:
-            pr = predict_cond(cand, None)
+            try:
+                pr = predict_cond(cand, None)
+            except PilotsimError:  # e.g. a slow ramp that does not fit in a shorter window
+                continue
             if pr.identifiable and (best is None or _criterion(pr, focus) < best[2]):
                 best = (cand, pr, _criterion(pr, focus))
+        if best is None:
+            raise PilotsimError("no paper condition is identifiable with these run settings; name a --reference")
         ref_name, ref_pred = best[0], best[1]
     ref_crit = _criterion(ref_pred, focus)
     x0 = _start_values(start_cond, varies)
@@ -653,8 +667,8 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
             pred = predict_run(_run_of(config, cond), model_obj)
         except PilotsimError:
             return penalty  # a rule of the forcing functions (or the loop) refuses this design
-        over = max(pred.target_variance / max(ref_pred.target_variance, 1e-300),
-                   pred.disturbance_variance / max(ref_pred.disturbance_variance, 1e-300))
+        over = min(1e6, max(pred.target_variance / max(ref_pred.target_variance, 1e-300),
+                   pred.disturbance_variance / max(ref_pred.disturbance_variance, 1e-300)))
         if state["start_pred"] is None:
             state["start_pred"] = pred
         if over > 1 + 1e-9 or not pred.identifiable:

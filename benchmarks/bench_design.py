@@ -1,0 +1,97 @@
+"""`pilotsim design` against Monte Carlo: predicted std of every pool2011 parameter against the spread
+of 100 identifications per condition, the ranking of the conditions, and the time of one prediction.
+
+Targets (issue 9): for MS, R3.0, R10.0 and Rinf every parameter's predicted std within a factor 1.25
+of the Monte-Carlo spread; the ranking by mean relative std the same; one condition in under 1 s.
+The Monte-Carlo spread of 100 values has its own sampling error, about 7 % (1 sigma) for a normal
+distribution, so a true ratio of 0.85 appears anywhere from about 0.75 to 0.97.
+
+Run: python benchmarks/bench_design.py [--store examples/paper-study.sqlite] [--seed S] [--realizations 100]
+Without --store a fresh sweep of the four conditions is run with --seed (default 1) into a temporary store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONDITIONS = ["MS", "R3.0", "R10.0", "Rinf"]
+FACTOR = 1.25
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--store", help="an existing sweep store holding the four conditions (default settings)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--realizations", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=0)
+    args = ap.parse_args()
+
+    from pilotsim.design import compare_with_store, design_conditions, predict_run
+    from pilotsim.sweep import SweepConfig, run_sweep
+
+    config = SweepConfig(select=CONDITIONS, realizations=args.realizations, seed=args.seed)
+    tmp = None
+    if args.store:
+        store = Path(args.store)
+        print(f"Monte Carlo: {store}")
+    else:
+        tmp = tempfile.TemporaryDirectory()
+        store = Path(tmp.name) / "mc.sqlite"
+        t0 = time.perf_counter()
+        run_sweep(config, store, workers=args.workers or None)
+        print(f"Monte Carlo: fresh sweep of {', '.join(CONDITIONS)} x {args.realizations}, seed {args.seed}, "
+              f"{time.perf_counter() - t0:.1f} s")
+    design = design_conditions(config)
+    comparison = compare_with_store(design, store)
+    from pilotsim.stats import lilliefors, p_text
+    from pilotsim.store import Store
+
+    with Store.open(store) as s:
+        rows = list(s.rows())
+    ok = True
+    print("ratio = predicted std / sample std of the estimates; ratio MAD = predicted / (1.4826 median absolute "
+          "deviation), a spread that heavy tails do not inflate; p: Lilliefors")
+    print(f"{'condition':9s} {'parameter':9s} {'predicted':>10s} {'observed':>10s} {'ratio':>6s}  {'ratio MAD':>9s} "
+          f"{'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
+    for c in CONDITIONS:
+        for k, v in comparison[c].items():
+            x = np.array([r["estimates"][k] for r in rows if r["condition"] == c])
+            mad = 1.4826 * np.median(np.abs(x - np.median(x)))
+            p = p_text(lilliefors(x)[1])
+            inside = 1 / FACTOR <= v["ratio"] <= FACTOR
+            ok &= inside
+            print(f"{c:9s} {k:9s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {v['ratio']:6.2f}{' ' if inside else '!'}"
+                  f" {v['predicted_std'] / mad:9.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
+                  f" {v['predicted_bias']:9.3g} {v['mc_bias']:9.3g}")
+    ratios = np.array([v["ratio"] for c in CONDITIONS for v in comparison[c].values()])
+    print(f"ratios predicted/observed: min {ratios.min():.2f}, median {np.median(ratios):.2f}, max {ratios.max():.2f}"
+          f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'}")
+    pred_rank = sorted(CONDITIONS, key=lambda c: design.conditions[c].mean_rel_std_pct)
+    mc_mean = {c: float(np.mean([100 * v["mc_std"] / abs(design.conditions[c].parameters[k].true)
+                                 for k, v in comparison[c].items()])) for c in CONDITIONS}
+    mc_rank = sorted(CONDITIONS, key=lambda c: mc_mean[c])
+    print("mean relative std, %: " + ", ".join(f"{c} {design.conditions[c].mean_rel_std_pct:.2f} predicted / "
+                                              f"{mc_mean[c]:.2f} MC" for c in CONDITIONS))
+    print(f"ranking predicted: {', '.join(pred_rank)}; Monte Carlo: {', '.join(mc_rank)}; "
+          f"same: {'yes' if pred_rank == mc_rank else 'NO'}")
+    run = config.condition_run("MS")
+    predict_run(run)  # warm-up (imports, plugin discovery)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        predict_run(run)
+        times.append(time.perf_counter() - t0)
+    print(f"one condition (MS) predicted in {min(times):.3f} s (best of 5; median {np.median(times):.3f} s)")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0 if ok and pred_rank == mc_rank and min(times) < 1.0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
