@@ -82,7 +82,7 @@ def _spectrum_sum(f: np.ndarray, nfft: int) -> np.ndarray:
     w[0] = 1.0
     if nfft % 2 == 0:
         w[-1] = 1.0
-    return np.real(f @ w) / nfft if f.ndim == 1 else np.real(f @ w) / nfft
+    return np.real(f @ w) / nfft
 
 
 def _toeplitz_quadratic(jac: np.ndarray, fs: float, spectrum: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
@@ -100,17 +100,16 @@ def _toeplitz_quadratic(jac: np.ndarray, fs: float, spectrum: Callable[[np.ndarr
     return np.real((np.conj(JF) * (spectrum(rfft_omega(L, fs)) * weights)[:, None]).T @ JF) / L
 
 
-def predict_run(run, model=None, seconds_start: float | None = None) -> ConditionPrediction:
+def predict_run(run, model=None) -> ConditionPrediction:
     """The predicted covariance of output-error estimates for one RunConfig (true parameters: run.params)."""
     from pilotsim.forcing import create
     from pilotsim.identify.problem import Problem
     from pilotsim.models import fft_length, rfft_omega
     from pilotsim.plant import parse_controlled_element
     from pilotsim.records import DataRecord
-    from pilotsim.simulate import (REMNANT_ORDER, _closed_loop, analytic_spectrum, build_model, forcing_context,
-                                   simulate_loop)
+    from pilotsim.simulate import REMNANT_ORDER, analytic_spectrum, build_model, forcing_context, simulate_loop
 
-    t0 = time.perf_counter() if seconds_start is None else seconds_start
+    t0 = time.perf_counter()
     ce = parse_controlled_element(run.controlled_element)
     model = model or build_model(run, ce)
     if not model.is_linear:
@@ -139,7 +138,11 @@ def predict_run(run, model=None, seconds_start: float | None = None) -> Conditio
     nfft = fft_length(n)
     omega = rfft_omega(nfft, run.fs)
     s = 1j * omega
-    f, g, r, d = _closed_loop(model, theta, ce, run.stick_gain, omega)
+    resp = model.response(omega, theta)
+    zero = np.zeros(omega.shape, complex)
+    g = resp.get("x", zero) - resp.get("e", zero)  # feedback of x, as in simulate's loop
+    r = ce.inverse_response(omega)  # 1 / H_c, finite where H_c has integrators
+    d = r - run.stick_gain * g
     h_rem = 1.0 / (1 + run.remnant_time_constant * s) ** REMNANT_ORDER
     sx = run.stick_gain / d  # n -> x
     su = r / d  # n -> u
@@ -319,7 +322,11 @@ def design_json(design: Design, comparison: dict | None = None) -> dict[str, Any
             return {k: clean(x) for k, x in v.items()}
         return v
 
+    from pilotsim.report import json_numbers
+
     d = design.model_dump()
+    for c in d["conditions"].values():
+        c["definition"] = json_numbers(c["definition"])
     if comparison:
         for c, per in comparison.items():
             d["conditions"][c]["monte_carlo"] = per

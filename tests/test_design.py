@@ -11,7 +11,6 @@ from scipy.optimize import least_squares
 
 from pilotsim.cli import cli
 from pilotsim.design import OptimizeResult, optimize, predict_run
-from pilotsim.errors import PilotsimError
 from pilotsim.identify.problem import Problem
 from pilotsim.models import get_model
 from pilotsim.records import ForcingSpec, RunConfig

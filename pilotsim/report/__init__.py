@@ -74,6 +74,17 @@ def _clean(obj):
     return obj
 
 
+def json_numbers(obj):
+    """Infinite numbers (a step's rate) as the strings "inf"/"-inf", which JSON cannot hold as numbers."""
+    if isinstance(obj, float) and math.isinf(obj):
+        return "inf" if obj > 0 else "-inf"
+    if isinstance(obj, dict):
+        return {k: json_numbers(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [json_numbers(v) for v in obj]
+    return obj
+
+
 def summary_json(store_path) -> dict:
     """Per condition and parameter: mean, bias, spread, Lilliefors D and p ("<= 0.001" at the table's
     floor), n, normal; ``definitions``: each condition's target, disturbance and run overrides."""
@@ -83,7 +94,7 @@ def summary_json(store_path) -> dict:
                                                     "n", "normal")}
                                       for k, s in params.items()}
                                   for c, params in summary["conditions"].items()},
-                   "definitions": summary["definitions"]})
+                   "definitions": json_numbers(summary["definitions"])})
 
 
 def _csv_text(summary: dict) -> str:
