@@ -216,7 +216,8 @@ def _print_fit(row: dict) -> None:
 
 @cli.command()
 @click.option("--ramps", metavar="LIST", help="Ramp rates, deg/s (default 0.5,1,3,10,inf).")
-@click.option("--conditions", metavar="LIST", help="Conditions to run, e.g. NO,MS,R3.0 (default: NO, MS and the ramps).")
+@click.option("--conditions", metavar="LIST", help="Conditions to run, e.g. NO,MS,R3.0 or ones defined in --config "
+              "(default: the defined ones, else NO, MS and the ramps).")
 @click.option("--realizations", type=int, help="Remnant realizations per condition (default 100).")
 @click.option("--estimator", type=click.Choice(["fast", "paper"]), help="Estimator (default fast).")
 @click.option("--workers", type=int, help="Local worker processes (default: all cores).")
@@ -235,14 +236,16 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
     if ramps is not None:
         cfg["ramps"] = parse_ramps(ramps)
     if conditions is not None:
-        cfg["conditions"] = [c for c in conditions.split(",") if c.strip()]
+        if isinstance(cfg.get("conditions"), list):  # the older TOML form: a list of names to run
+            cfg["select"] = cfg.pop("conditions")
+        cfg["select"] = [c.strip() for c in conditions.split(",") if c.strip()]
     for key, value in (("realizations", realizations), ("estimator", estimator), ("seed", seed)):
         if value is not None:
             cfg[key] = value
     if workers is not None and workers < 1:
         raise click.UsageError("--workers must be at least 1")
     config = SweepConfig(**cfg)
-    config.condition_specs()  # bad condition names fail here, before anything is written
+    config.check()  # bad conditions and forcing functions fail here, before anything is written
     with _progress_bar("identifications") as update:
         try:
             summary = run_sweep(config, store_path, workers, scheduler, new=new, progress=update)
@@ -306,6 +309,8 @@ def _print_summary(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from pilotsim.report import describe_forcing, format_p
+
     table = Table(title="estimates per condition (bias and std in % of the true value)", title_justify="left")
     for col in ("condition", "parameter", "n", "mean", "bias %", "std %", "D", "p", "normal"):
         table.add_column(col, justify="left" if col in ("condition", "parameter") else "right")
@@ -316,10 +321,14 @@ def _print_summary(summary: dict) -> None:
     for c, params in summary["conditions"].items():
         for k, s in params.items():
             table.add_row(c, k, str(s["n"]), f(s["mean"], ".4g"), f(s["bias_pct"], ".1f"), f(s["std_pct"], ".1f"),
-                          f(s["lilliefors_D"], ".3f"), f(s["lilliefors_p"], ".3f"),
+                          f(s["lilliefors_D"], ".3f"), format_p(s["lilliefors_p"]),
                           {True: "yes", False: "no", None: "-"}[s["normal"]])
         table.add_section()
     Console().print(table)
+    for c, d in summary.get("definitions", {}).items():
+        over = ", ".join(f"{k}={v}" for k, v in (d.get("run") or {}).items())
+        click.echo(f"{c}: target {describe_forcing(d.get('target'))}, disturbance "
+                   f"{describe_forcing(d.get('disturbance'))}" + (f", run {over}" if over else ""))
 
 
 @cli.command()
@@ -468,6 +477,49 @@ def _print_frf(r) -> None:
             console.print(f"{key}: crossover {m.crossover_frequency or float('nan'):.3g} rad/s, phase margin "
                           f"{m.phase_margin if m.phase_margin is not None else float('nan'):.1f} deg, gain margin "
                           f"{m.gain_margin if m.gain_margin is not None else float('nan'):.3g}")
+@cli.command()
+@click.option("--conditions", metavar="LIST", help="Conditions to predict, built in or defined in --config "
+              "(default: the config's, else NO, MS and the ramps).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False),
+              help="TOML sweep config ([conditions.NAME], [run]; [design] for --optimize).")
+@click.option("--model", metavar="NAME", help="Pilot model preset (default: pool2011).")
+@click.option("--param", multiple=True, metavar="KEY=VALUE", help="True pilot parameter, e.g. K_pv=1.3; repeatable.")
+@click.option("--compare", "compare", type=click.Path(dir_okay=False),
+              help="Set the prediction beside the Monte-Carlo spread of this sweep store.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--optimize", is_flag=True, help="Search forcing-function numbers for the lowest predicted criterion.")
+@click.option("--vary", multiple=True, metavar="KEY=LOW:HIGH",
+              help="With --optimize: a number to search, e.g. target.rate=1:20 or disturbance.amplitudes.3=0.01:5.")
+@click.option("--start", metavar="COND", help="With --optimize: the condition to start from (default Rinf).")
+@click.option("--reference", metavar="COND", help="With --optimize: variances may not exceed this condition's "
+              "(default: the best paper condition).")
+@click.option("--focus", metavar="LIST", help="With --optimize: parameters of the criterion, e.g. T_L,K_pm (default all).")
+@click.option("--name", metavar="NAME", help="With --optimize: the designed condition's name (default OPT).")
+@click.option("--max-seconds", type=float, help="With --optimize: time budget, s (default 100).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="With --optimize: write the sweep config (TOML).")
+@_errors
+def design(conditions, config_file, model, param, compare, as_json, optimize, vary, start, reference, focus, name,
+           max_seconds, output) -> None:
+    """Predicted standard deviation of every parameter per condition, without Monte Carlo."""
+    from pilotsim.design import run_design, run_optimize
+
+    if optimize:
+        with _progress_bar("designs evaluated") as update:
+            result = run_optimize(load_toml(config_file), list(vary), start, reference, focus, name, max_seconds,
+                                  model, parse_pairs(param, "--param") if param else None, output,
+                                  lambda n, best, ref, total: update(n, total))
+        click.echo(json.dumps(result["json"]) if as_json else result["text"])
+        return
+    if vary or start or reference or focus or name or max_seconds or output:
+        raise click.UsageError("--vary, --start, --reference, --focus, --name, --max-seconds and -o need --optimize")
+    names = [c.strip() for c in conditions.split(",") if c.strip()] if conditions else None
+    result = run_design(load_toml(config_file), names, model, parse_pairs(param, "--param") if param else None,
+                        compare)
+    if as_json:
+        click.echo(json.dumps(result["json"]))
+    else:
+        click.echo(result["text"])
+
 
 def main() -> None:
     cli(prog_name="pilotsim")
