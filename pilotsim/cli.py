@@ -131,26 +131,31 @@ def simulate(target, target_param, disturbance, disturbance_param, model, param,
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 @_errors
 def plugins(as_json: bool) -> None:
-    """List the installed plugins with the distribution and version each comes from."""
-    from pilotsim.plugins import plugin_listing
+    """List the installed plugins, their parameters and distributions; exit 1 if any has a problem."""
+    from pilotsim.plugins import parameter_rows, plugin_listing
 
     listing = plugin_listing()
     if as_json:
         click.echo(json.dumps(listing, indent=2))
-        return
-    from rich.console import Console
-    from rich.table import Table
+    else:
+        from rich.console import Console
+        from rich.table import Table
 
-    console = Console()
-    for group, rows in listing["plugins"].items():
-        table = Table(title=f"{group}", title_justify="left")
-        for col in ("name", "distribution", "version", "target"):
-            table.add_column(col)
-        for row in rows:
-            table.add_row(row["name"], row["distribution"], row["version"], row["target"])
-        console.print(table)
-    for p in listing["problems"]:
-        console.print(f"[red]failed to load plugin {p['name']!r}[/red] from {p['distribution']} ({p['group']}): {p['reason']}")
+        console = Console()
+        for group, rows in listing["plugins"].items():
+            table = Table(title=f"{group}", title_justify="left")
+            for col in ("name", "from", "parameter", "default", "range", "description"):
+                table.add_column(col)
+            for row in rows:
+                for i, cells in enumerate(parameter_rows(row["parameters"])):
+                    first = (row["name"], f"{row['distribution']} {row['version']}") if i == 0 else ("", "")
+                    table.add_row(*first, *cells)
+                table.add_section()
+            console.print(table)
+        for p in listing["problems"]:
+            click.echo(f"problem: {p['group']} plugin {p['name']!r} from {p['distribution']}: {p['reason']}", err=True)
+    if listing["problems"]:
+        sys.exit(1)
 
 
 @cli.command()
@@ -236,6 +241,9 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
         raise click.UsageError("--workers must be at least 1")
     config = SweepConfig(**cfg)
     config.condition_specs()  # bad condition names fail here, before anything is written
+    from pilotsim.forcing import discover
+
+    discover()  # plugin problems are reported here, once, not by every worker
     with _progress_bar("identifications") as update:
         try:
             summary = run_sweep(config, store_path, workers, scheduler, new=new, progress=update)

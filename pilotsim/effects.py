@@ -1,25 +1,28 @@
 """Effects: extensions of a pilot model that ``diagnose`` tests for and ``simulate --effect`` hides in data.
 
-Effects are plugins in the entry-point group ``pilotsim.effects``; the built-ins are registered the
-same way as a third-party effect would be. An effect adds parameters (with physical bounds and a
-neutral value at which it does nothing) and returns an extended :class:`~pilotsim.models.PilotModel`.
+Effects are plugins in the entry-point group ``pilotsim.effects``, loaded by :mod:`pilotsim.plugins`;
+the built-ins are registered the same way as a third-party effect would be and use only the public
+model API of :mod:`pilotsim.models` (``docs/plugins.md``). An effect adds parameters (with physical
+bounds and a neutral value at which it does nothing) and returns an extended
+:class:`~pilotsim.models.PilotModel`. Calls into an effect that fail become one-line
+:class:`~pilotsim.plugins.PluginFailure` errors naming it (:func:`safe_extend`).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 from dataclasses import dataclass
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
 from pilotsim.errors import PilotsimError
-from pilotsim.forcing.registry import PluginInfo, PluginProblem, class_check, load_group, lookup
-from pilotsim.models import MOTION, Channel, Parameter, PilotModel, Sensor
+from pilotsim.models import (MOTION, Channel, OutputNonlinearity, Parameter, PilotModel, Sensor, VisualGain, clip,
+                             linear_drift)
 from pilotsim.plant import ControlledElement, parse_controlled_element
+from pilotsim.plugins import PluginFailure, PluginGroup, PluginInfo, PluginProblem, class_check, guarded
 
 GROUP = "pilotsim.effects"
+EFFECTS = PluginGroup(GROUP, "effect", class_check("name", "parameters", "neutral", "unsuitable", "extend"))
 
 
 @dataclass(frozen=True)
@@ -57,18 +60,6 @@ class Effect(Protocol):
         ...
 
 
-def _visual(model: PilotModel) -> Channel | None:
-    return next((ch for ch in model.channels if ch.input == "e"), None)
-
-
-def _with(model: PilotModel, effect: str, params: tuple[Parameter, ...], **changes) -> PilotModel:
-    taken = set(model.names) & {p.name for p in params}
-    if taken:
-        raise PilotsimError(f"effect {effect!r}: model {model.name!r} already has parameter(s) {sorted(taken)}")
-    return dataclasses.replace(model, name=f"{model.name}+{effect}", parameters=model.parameters + params,
-                               effects=model.effects + (effect,), **changes)
-
-
 class TargetFeedforward:
     """Pursuit/precognitive feedforward from the target: K_ff H_c^{-1}/K_du, a second-order low-pass
     at omega_ff, a delay tau_ff (and the shared neuromuscular dynamics)."""
@@ -101,7 +92,7 @@ class TargetFeedforward:
                                 "is too improper for a second-order low-pass")
         inverse = Sensor(f"inverse {ce.expression}", tuple(ce.den), tuple(np.asarray(ce.num) * context.stick_gain))
         ch = Channel("ft", "K_ff", "tau_ff", sensor=inverse, lowpass="omega_ff")
-        return _with(model, self.name, self.parameters(context), channels=model.channels + (ch,))
+        return model.extended(self.name, self.parameters(context), channels=model.channels + (ch,))
 
 
 class MotionFeedback:
@@ -125,7 +116,7 @@ class MotionFeedback:
         return "the model has a motion channel already" if any(ch.input == "x" for ch in model.channels) else None
 
     def extend(self, model, context):
-        return _with(model, self.name, self.parameters(context), channels=model.channels + (MOTION,))
+        return model.extended(self.name, self.parameters(context), channels=model.channels + (MOTION,))
 
 
 class _VisualTerm:
@@ -143,7 +134,7 @@ class _VisualTerm:
         return [{self.param.name: v} for v in self.probe_values]
 
     def unsuitable(self, model):
-        ch = _visual(model)
+        ch = model.visual_channel()
         if ch is None:
             return "the model has no visual channel"
         if getattr(ch, self.slot):
@@ -153,10 +144,9 @@ class _VisualTerm:
         return None
 
     def extend(self, model, context):
-        ch = _visual(model)
-        new = dataclasses.replace(ch, **{self.slot: self.param.name})
-        channels = tuple(new if c is ch else c for c in model.channels)
-        return _with(model, self.name, self.parameters(context), channels=channels)
+        ch = model.visual_channel()
+        channels = model.replace_channel(ch, ch.replace(**{self.slot: self.param.name}))
+        return model.extended(self.name, self.parameters(context), channels=channels)
 
 
 class VisualLead(_VisualTerm):
@@ -198,12 +188,13 @@ class GainDrift:
         return [{"K_drift": 0.5}]  # u is linear in K_drift
 
     def unsuitable(self, model):
-        if _visual(model) is None:
+        if model.visual_channel() is None:
             return "the model has no visual channel"
-        return "the model drifts already" if model.drift else None
+        return "the model drifts already" if model.visual_gains else None
 
     def extend(self, model, context):
-        return _with(model, self.name, self.parameters(context), drift="K_drift")
+        return model.extended(self.name, self.parameters(context),
+                              visual_gains=(VisualGain(self.name, ("K_drift",), linear_drift),))
 
 
 class ControlSaturation:
@@ -227,28 +218,74 @@ class ControlSaturation:
         return [{"u_max": f * peak} for f in (0.4, 0.5, 0.6, 0.7, 0.8, 0.9)]
 
     def unsuitable(self, model):
-        return "the model saturates already" if model.saturation else None
+        return "the model saturates already" if any(f.owner == self.name for f in model.nonlinearities) else None
 
     def extend(self, model, context):
-        return _with(model, self.name, self.parameters(context), saturation="u_max")
+        # u_max defaults in simulation to half the linear run's peak |u|
+        return model.extended(self.name, self.parameters(context),
+                              nonlinearities=(OutputNonlinearity(self.name, ("u_max",), clip, (("u_max", 0.5),)),))
 
 
-@functools.lru_cache(maxsize=None)
 def discover() -> tuple[dict[str, PluginInfo], tuple[PluginProblem, ...]]:
-    """All effect plugins, and the problems met loading them (cached per process)."""
-    plugins, problems = load_group(GROUP, class_check("name", "parameters", "neutral", "unsuitable", "extend"))
-    return plugins, tuple(problems)
+    """All effect plugins and the problems met loading them (loaded once per process); warns about
+    the problems on stderr, once."""
+    return EFFECTS.discover()
+
+
+discover.cache_clear = EFFECTS.reset  # type: ignore[attr-defined]  # the name older code used
 
 
 def get_effect(name: str) -> Effect:
-    return lookup(*discover(), name, "effect")()
+    """An instance of effect ``name`` (one-line errors for unknown, unusable or failing plugins)."""
+    cls = EFFECTS.get_class(name)
+    with guarded("effect", name, "its constructor"):
+        return cls()
+
+
+def _effect_name(effect) -> str:
+    return str(getattr(effect, "name", type(effect).__name__))
+
+
+def safe_call(effect, method: str, *args):
+    """``effect.method(*args)``, any failure a one-line :class:`PluginFailure` naming the effect."""
+    name = _effect_name(effect)
+    with guarded("effect", name, method):
+        return getattr(effect, method)(*args)
+
+
+def safe_extend(effect, model: PilotModel, context: EffectContext) -> PilotModel:
+    """``effect.extend(model, context)``, checked: the result must be a :class:`PilotModel` with the
+    effect's parameters added. Any failure (``extend`` raising, a wrong result) is a
+    :class:`PluginFailure` (a :class:`PilotsimError`) whose ``plugin`` is the effect's name, for
+    callers such as ``diagnose`` to skip that candidate and say why."""
+    name = _effect_name(effect)
+    with guarded("effect", name, "extend"):
+        params = tuple(effect.parameters(context))
+        out = effect.extend(model, context)
+    if not isinstance(out, PilotModel):
+        raise PluginFailure(f"effect {name!r}: extend returned {type(out).__name__}, not a PilotModel", name, "effect")
+    missing = [p.name for p in params if p.name not in out.index]
+    if missing:
+        raise PluginFailure(f"effect {name!r}: the extended model lacks its parameter(s) {missing}", name, "effect")
+    return out
 
 
 def extend_model(model: PilotModel, names: list[str], context: EffectContext) -> PilotModel:
+    """``model`` extended by the effects ``names`` in order (one-line errors naming the effect)."""
     for n in names:
         eff = get_effect(n)
-        why = eff.unsuitable(model)
+        why = safe_call(eff, "unsuitable", model)
         if why:
             raise PilotsimError(f"effect {n!r} cannot extend model {model.name!r}: {why}")
-        model = eff.extend(model, context)
+        model = safe_extend(eff, model, context)
     return model
+
+
+def describe_parameters(cls: type, context: EffectContext | None = None) -> list[dict[str, Any]]:
+    """An effect's parameters for ``pilotsim plugins``: name, default (the simulation value), range
+    [lower, upper], neutral value, unit, description (in the default context: 4/s^2, u of unknown size)."""
+    context = context or EffectContext()
+    eff = cls()
+    neutral = eff.neutral(context)
+    return [{"name": p.name, "default": p.value, "range": [p.lower, p.upper], "neutral": neutral.get(p.name),
+             "unit": p.unit, "description": p.description} for p in eff.parameters(context)]

@@ -2,17 +2,34 @@
 
 A channel maps one input signal (``e``, ``x``, ...) to a contribution to ``u``:
 
-    sign * K * (1 + T_L s) / (1 + T_I s) * e^{-tau s} * H_sensor(s) * H_nm(s)
+    sign * K * (1 + T_L s) / (1 + T_I s) * e^{-tau s} * H_sensor(s) * H_lowpass(s) * H_nm(s)
 
 with ``H_nm = omega_nm^2 / (s^2 + 2 zeta_nm omega_nm s + omega_nm^2)`` shared by all channels and
 exact (not Pade) delays. Parameter vectors ``theta`` are arrays whose last axis follows
 ``model.names``; any leading axes (a GA population, say) are carried through.
+
+Beyond the linear channels a model may have two kinds of non-LTI terms (the hook effects use for
+a drift, a saturation, a dead band, ...):
+
+    u = sum_{non-visual channels} u_ch + g_1(tau) ... g_k(tau) * sum_{visual channels} u_ch   (+ remnant)
+    u <- f_m(... f_1(u) ...)
+
+``g`` are :class:`VisualGain` factors (time-varying visual gain; ``tau`` is time in the measurement
+window as a fraction of its length, -0.5 .. 0.5) and ``f`` are :class:`OutputNonlinearity`
+functions (static, applied in order). A model with either is simulated by the time-stepping loop
+(:mod:`pilotsim.nonlinear`) and identified through the same formula (:mod:`pilotsim.identify.problem`).
+
+This module is pilotsim's public model API: :class:`Parameter`, :class:`Channel`, :class:`Sensor`,
+:class:`VisualGain`, :class:`OutputNonlinearity`, :class:`PilotModel` (with :meth:`PilotModel.extended`,
+:meth:`PilotModel.visual_channel`, :meth:`PilotModel.replace_channel`, :meth:`PilotModel.linear_part`),
+:func:`resolve_sensor` and the presets. Effect plugins build on it (``docs/plugins.md``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -21,12 +38,20 @@ from pilotsim.errors import PilotsimError
 
 @dataclass(frozen=True)
 class Parameter:
+    """A named model parameter: ``value`` is the nominal (simulation default) value, ``lower`` and
+    ``upper`` the physical bounds identification searches within."""
+
     name: str
     value: float  # true/nominal value
     lower: float
     upper: float
     unit: str = "-"
     description: str = ""
+
+    def __post_init__(self) -> None:
+        if not (self.lower <= self.value <= self.upper):
+            raise PilotsimError(f"parameter {self.name}: value {self.value:g} outside its bounds "
+                                f"[{self.lower:g}, {self.upper:g}]")
 
 
 def _phasor(phase: np.ndarray) -> np.ndarray:
@@ -91,8 +116,17 @@ SENSORS: dict[str, Sensor] = {"scc": SCC}
 _SENSOR_CACHE: dict[tuple, np.ndarray] = {}
 
 
-def _sensor(sensor: "str | Sensor") -> Sensor:
-    return SENSORS[sensor] if isinstance(sensor, str) else sensor
+def resolve_sensor(sensor: "str | Sensor") -> Sensor:
+    """A channel's sensor: a key of :data:`SENSORS` (``"scc"``) or a :class:`Sensor` as it is."""
+    if isinstance(sensor, Sensor):
+        return sensor
+    try:
+        return SENSORS[sensor]
+    except KeyError:
+        raise PilotsimError(f"unknown sensor {sensor!r} (known: {', '.join(SENSORS)})") from None
+
+
+_sensor = resolve_sensor  # the older private name
 
 
 def sensor_response(sensor: "str | Sensor", s: np.ndarray) -> np.ndarray:
@@ -119,6 +153,10 @@ def lowpass_response(w: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 @dataclass(frozen=True)
 class Channel:
+    """One linear path from an input signal to u (see the module text). Parameter slots hold the
+    *names* of model parameters (``gain``, ``delay`` required; ``lead``, ``lag``, ``lowpass``
+    optional); ``sensor`` is fixed dynamics without parameters."""
+
     input: str  # signal name: "e", "x", ...
     gain: str
     delay: str
@@ -131,26 +169,157 @@ class Channel:
     def param_names(self) -> list[str]:
         return [n for n in (self.gain, self.lead, self.lag, self.delay, self.lowpass) if n]
 
+    def replace(self, **changes) -> "Channel":
+        """A copy with some fields changed, e.g. ``ch.replace(lead="T_L")``."""
+        return dataclasses.replace(self, **changes)
+
+
+def _values(model: "PilotModel", names: tuple[str, ...], theta: np.ndarray) -> list[np.ndarray]:
+    theta = np.asarray(theta, float)
+    return [theta[..., model.index[n], None] for n in names]
+
+
+def _checked(owner: str, what: str, out, shape: tuple[int, ...]) -> np.ndarray:
+    from pilotsim.plugins import PluginFailure
+
+    out = np.asarray(out, float)
+    if np.broadcast_shapes(out.shape, shape) != shape or not np.all(np.isfinite(out)):
+        raise PluginFailure(f"effect {owner!r}: its {what} returned an array of shape {out.shape} for {shape}, "
+                            "or non-finite values", owner, "effect")
+    return np.broadcast_to(out, shape)
+
+
+@dataclass(frozen=True)
+class VisualGain:
+    """A time-varying factor on the visual (``e``) channels' output: ``function(tau, *values)``.
+
+    ``tau`` is time in the measurement window as a fraction of its length, centred (-0.5 at its
+    first sample, about 0.5 at its last; before the window it continues below -0.5); ``values``
+    are the parameters named in ``params``, each an array that broadcasts against ``tau`` (leading
+    axes of a population of parameter vectors, then 1). ``owner`` names the effect for messages.
+    ``function`` should be a module-level function (models are pickled for parallel work)."""
+
+    owner: str
+    params: tuple[str, ...]
+    function: Callable[..., np.ndarray]
+
+    def __call__(self, tau: np.ndarray, *values: np.ndarray) -> np.ndarray:
+        from pilotsim.plugins import guarded
+
+        with guarded("effect", self.owner, "its visual gain"):
+            out = self.function(tau, *values)
+        return _checked(self.owner, "visual gain", out, np.broadcast_shapes(np.shape(tau), *map(np.shape, values)))
+
+
+@dataclass(frozen=True)
+class OutputNonlinearity:
+    """A static nonlinearity of the pilot's output, ``u -> function(u, *values)``, applied to the
+    sum of all channels (in simulation the remnant included, as a stick passes it too).
+
+    ``values`` are the parameters named in ``params`` (arrays broadcasting against ``u``).
+    ``relative_defaults`` are ``(parameter, fraction)`` pairs: where ``simulate`` is not given that
+    parameter, it uses ``fraction`` x the peak |u| of the same run without the nonlinearities
+    (a limit or a dead band is only meaningful relative to the size of u)."""
+
+    owner: str
+    params: tuple[str, ...]
+    function: Callable[..., np.ndarray]
+    relative_defaults: tuple[tuple[str, float], ...] = ()
+
+    def __call__(self, u: np.ndarray, *values: np.ndarray) -> np.ndarray:
+        from pilotsim.plugins import guarded
+
+        with guarded("effect", self.owner, "its output nonlinearity"):
+            out = self.function(u, *values)
+        return _checked(self.owner, "output nonlinearity", out,
+                        np.broadcast_shapes(np.shape(u), *map(np.shape, values)))
+
+
+def linear_drift(tau: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """1 + k tau: the visual gain changing by the fraction k over the window (``gain_drift``)."""
+    return 1 + k * tau
+
+
+def clip(u: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """u clipped at +-limit (``control_saturation``)."""
+    return np.clip(u, -limit, limit)
+
 
 @dataclass(frozen=True)
 class PilotModel:
+    """A pilot model: parameters, linear channels and optional non-LTI terms (module text).
+
+    Build extended models with :meth:`extended`; do not construct copies by hand."""
+
     name: str
     description: str
     parameters: tuple[Parameter, ...]
     channels: tuple[Channel, ...]
     nm: tuple[str, str] = ("omega_nm", "zeta_nm")
-    drift: str | None = None  # parameter: fractional change of the visual (e) output over the window
-    saturation: str | None = None  # parameter: |u| limit at which the control output is clipped
+    visual_gains: tuple[VisualGain, ...] = ()  # time-varying factors on the visual output
+    nonlinearities: tuple[OutputNonlinearity, ...] = ()  # static functions of u, in order
     effects: tuple[str, ...] = ()  # names of the effects that extended a preset into this model
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "index", {p.name: i for i, p in enumerate(self.parameters)})
+        if len(self.index) != len(self.parameters):
+            names = [p.name for p in self.parameters]
+            raise PilotsimError(f"model {self.name}: repeated parameter(s) "
+                                f"{sorted({n for n in names if names.count(n) > 1})}")
         needed = {n for ch in self.channels for n in ch.param_names()} | set(self.nm)
-        needed |= {n for n in (self.drift, self.saturation) if n}
+        needed |= {n for term in self.visual_gains + self.nonlinearities for n in term.params}
         missing = needed - set(self.index)
         if missing:
-            raise ValueError(f"model {self.name}: channels use undeclared parameters {sorted(missing)}")
+            raise PilotsimError(f"model {self.name}: channels or terms use undeclared parameters {sorted(missing)}")
+
+    # -- building models ----------------------------------------------------------------------
+    def extended(self, effect: str, parameters: tuple[Parameter, ...] = (), *,
+                 channels: tuple[Channel, ...] | None = None, visual_gains: tuple[VisualGain, ...] = (),
+                 nonlinearities: tuple[OutputNonlinearity, ...] = (), description: str | None = None) -> "PilotModel":
+        """This model extended by ``effect``: its ``parameters`` appended (a name the model has
+        already is refused), ``channels`` in place of the model's where given (add one with
+        ``model.channels + (new,)``), ``visual_gains`` and ``nonlinearities`` appended, named
+        ``"<model>+<effect>"``."""
+        taken = set(self.names) & {p.name for p in parameters}
+        if taken:
+            raise PilotsimError(f"effect {effect!r}: model {self.name!r} already has parameter(s) {sorted(taken)}")
+        return dataclasses.replace(
+            self, name=f"{self.name}+{effect}", description=description or f"{self.description}, + {effect}",
+            parameters=self.parameters + tuple(parameters),
+            channels=self.channels if channels is None else tuple(channels),
+            visual_gains=self.visual_gains + tuple(visual_gains),
+            nonlinearities=self.nonlinearities + tuple(nonlinearities), effects=self.effects + (effect,))
+
+    def visual_channel(self) -> Channel | None:
+        """The first channel on the tracking error ``e``, or None."""
+        return next((ch for ch in self.channels if ch.input == "e"), None)
+
+    def replace_channel(self, old: Channel, new: Channel) -> tuple[Channel, ...]:
+        """The model's channels with ``old`` replaced by ``new`` (for :meth:`extended`'s ``channels``)."""
+        if old not in self.channels:
+            raise PilotsimError(f"model {self.name!r} has no channel {old!r}")
+        return tuple(new if c is old or (c == old) else c for c in self.channels)
+
+    def linear_part(self) -> "PilotModel":
+        """The same model without its visual gains and output nonlinearities (LTI)."""
+        if self.is_linear:
+            return self
+        return dataclasses.replace(self, visual_gains=(), nonlinearities=())
+
+    # -- the non-LTI terms --------------------------------------------------------------------
+    def visual_factor(self, tau: np.ndarray, theta: np.ndarray) -> np.ndarray | float:
+        """The product of the visual gains at times ``tau`` (1.0 where there are none)."""
+        out: np.ndarray | float = 1.0
+        for g in self.visual_gains:
+            out = out * g(tau, *_values(self, g.params, theta))
+        return out
+
+    def apply_nonlinearities(self, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """u passed through the output nonlinearities in order."""
+        for f in self.nonlinearities:
+            u = f(u, *_values(self, f.params, theta))
+        return u
 
     # -- parameters ---------------------------------------------------------------------------
     @property
@@ -164,7 +333,7 @@ class PilotModel:
     @property
     def is_linear(self) -> bool:
         """True when u_hat is a linear time-invariant response to the inputs."""
-        return self.drift is None and self.saturation is None
+        return not self.visual_gains and not self.nonlinearities
 
     @property
     def nominal(self) -> np.ndarray:

@@ -1,4 +1,11 @@
-"""Time-stepping simulation of the closed loop for models that are not LTI (gain drift, saturation).
+"""Time-stepping simulation of the closed loop for models that are not LTI: models with visual gains
+(time-varying, such as a gain drift) or output nonlinearities (a saturation, a dead band, ...), see
+:mod:`pilotsim.models`. Within each block
+
+    u = f(g(tau) * visual + rest + n),
+
+``visual`` the sum of the ``e`` channels' outputs, ``rest`` that of the others, ``n`` the remnant,
+``g`` the product of the model's visual gains and ``f`` its output nonlinearities in order.
 
 The loop runs at 10 x the output rate. Each channel's rational part is discretized by the bilinear
 transform and the plant by zero-order hold (strictly proper: no direct feedthrough); delays are
@@ -14,7 +21,7 @@ from numpy.polynomial import polynomial as P
 from scipy import signal
 
 from pilotsim.errors import PilotsimError
-from pilotsim.models import LOWPASS_ZETA, Channel, PilotModel, _sensor
+from pilotsim.models import LOWPASS_ZETA, Channel, PilotModel, resolve_sensor
 from pilotsim.plant import ControlledElement
 
 OVERSAMPLE = 10
@@ -30,7 +37,7 @@ def channel_polynomials(model: PilotModel, ch: Channel, theta: np.ndarray) -> tu
     if ch.lag:
         den = P.polymul(den, [1.0, v[ch.lag]])
     if ch.sensor:
-        sen = _sensor(ch.sensor)
+        sen = resolve_sensor(ch.sensor)
         num, den = P.polymul(num, sen.num), P.polymul(den, sen.den)
     if ch.lowpass:
         w = v[ch.lowpass]
@@ -64,11 +71,8 @@ def simulate_blocks(model: PilotModel, theta: np.ndarray, ce: ControlledElement,
     bp, ap = _discrete(np.asarray(ce.num), np.asarray(ce.den), dt, "zoh")
     zp = np.zeros(max(len(ap), len(bp)) - 1)
     block = min(d for _, _, _, d, _ in channels)
-    v = model.as_dict(theta)
-    drift = v[model.drift] if model.drift else 0.0
-    limit = v[model.saturation] if model.saturation else np.inf
     n_win = window_samples * OVERSAMPLE
-    tau = (np.arange(n) - (n - n_win) - (n_win - 1) / 2) / n_win  # drift time: -0.5 .. 0.5 over the window
+    tau = (np.arange(n) - (n - n_win) - (n_win - 1) / 2) / n_win  # window time: -0.5 .. 0.5 over the window
     x = np.zeros(n)
     e = np.zeros(n)
     u = np.zeros(n)
@@ -100,7 +104,7 @@ def simulate_blocks(model: PilotModel, theta: np.ndarray, ce: ControlledElement,
                 visual += y
             else:
                 rest += y
-        ub = np.clip(visual * (1 + drift * tau[k0:k1]) + rest + n_fine[k0:k1], -limit, limit)
+        ub = model.apply_nonlinearities(visual * model.visual_factor(tau[k0:k1], theta) + rest + n_fine[k0:k1], theta)
         u[k0:k1] = ub
         xb, zp = signal.lfilter(bp, ap, stick_gain * ub + fd_fine[k0:k1], zi=zp)
         x[k0:k1] = xb

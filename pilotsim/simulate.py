@@ -15,20 +15,18 @@ window equals the requested ratio (u is linear in K_n).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pilotsim.errors import PilotsimError
-from pilotsim.forcing import ForcingContext, create
+from pilotsim.forcing import ForcingContext, create, evaluate, spectrum
 from pilotsim.models import PilotModel, fft_length, get_model, rfft_omega
 from pilotsim.plant import ControlledElement, parse_controlled_element
 from pilotsim.records import DataRecord, RunConfig
 
 REMNANT_ORDER = 4
-SATURATION_DEFAULT = 0.5  # u_max as a share of the linear run's peak |u| where none is given
 # The impulse response of n -> u beyond half the FFT buffer is either a slow causal tail (a loop too
 # lightly damped for the record) or the anti-causal image of an unstable pole; a stable loop leaves
 # only band-limiting leakage there (about 3e-5 of the peak for the paper's loop).
@@ -121,11 +119,9 @@ def _remnant_gain(ud: np.ndarray, un1: np.ndarray, n1: np.ndarray, r: float) -> 
 
 
 def analytic_spectrum(ff, ctx: ForcingContext):
-    """The forcing function's analytic Fourier transform as a function of omega, if it has one."""
-    probe = ff.fourier(np.array([1.0]), ctx)
-    if probe is None:
-        return None
-    return lambda omega: np.asarray(ff.fourier(omega, ctx), complex)
+    """The forcing function's analytic Fourier transform as a function of omega, if it has one
+    (a plugin failing in it is a one-line error naming the plugin)."""
+    return spectrum(ff, ctx)
 
 
 def forcing_context(config: RunConfig, ce: ControlledElement) -> ForcingContext:
@@ -147,9 +143,12 @@ def build_model(config: RunConfig, ce: ControlledElement) -> PilotModel:
 def simulate(config: RunConfig) -> DataRecord:
     """Run one closed-loop simulation; the record carries its provenance as metadata.
 
-    LTI models are solved exactly in the frequency domain. Models with a gain drift or a saturation
-    run in :mod:`pilotsim.nonlinear`; their remnant gain is calibrated on the same model without the
-    nonlinearity (drift 0, no limit), and ``u_max`` defaults to 50 % of that run's peak |u|.
+    LTI models are solved exactly in the frequency domain. Models with visual gains or output
+    nonlinearities (a drift, a saturation, a dead band) run in :mod:`pilotsim.nonlinear`; their
+    remnant gain is calibrated on the model's linear part, and parameters a nonlinearity declares
+    relative (``OutputNonlinearity.relative_defaults``, e.g. ``u_max`` at 50 %) default to that
+    fraction of the linear run's peak |u| over the window. A plugin failing in any call is a
+    one-line :class:`~pilotsim.plugins.PluginFailure` naming it.
     """
     ce = parse_controlled_element(config.controlled_element)
     model = build_model(config, ce)
@@ -159,15 +158,11 @@ def simulate(config: RunConfig) -> DataRecord:
     t = np.arange(n) / config.fs
     target = create(config.target.name, config.target.params)
     disturbance = create(config.disturbance.name, config.disturbance.params)
-    ft = np.asarray(target.signal(t, ctx), float)
-    fd = np.asarray(disturbance.signal(t, ctx), float)
-    for name, ff, sig in (("target", target, ft), ("disturbance", disturbance, fd)):
-        if sig.shape != t.shape or not np.all(np.isfinite(sig)):
-            raise PilotsimError(f"{name} forcing function {getattr(ff, 'name', '?')!r} returned a signal of the "
-                                "wrong shape or with non-finite values")
+    ft = evaluate(target, t, ctx)
+    fd = evaluate(disturbance, t, ctx)
     noise = np.random.default_rng(config.seed).standard_normal(n)
     nw = int(round(config.measurement_window * config.fs))
-    linear = model if model.is_linear else dataclasses.replace(model, drift=None, saturation=None)
+    linear = model.linear_part()
     res = simulate_loop(linear, theta, ce, config.stick_gain, ft, fd, config.fs, noise,
                         config.remnant_ratio, nw, config.remnant_time_constant,
                         ft_spectrum=analytic_spectrum(target, ctx))
@@ -175,11 +170,14 @@ def simulate(config: RunConfig) -> DataRecord:
     if not model.is_linear:
         from pilotsim.nonlinear import OVERSAMPLE, simulate_blocks
 
-        if model.saturation and model.saturation not in config.params:
-            theta[model.index[model.saturation]] = SATURATION_DEFAULT * float(np.max(np.abs(res.u[-nw:])))
+        peak = float(np.max(np.abs(res.u[-nw:])))
+        for f in model.nonlinearities:
+            for name, fraction in f.relative_defaults:
+                if name not in config.params:
+                    theta[model.index[name]] = fraction * peak
         t_fine = np.arange(n * OVERSAMPLE) / (config.fs * OVERSAMPLE)
-        out = simulate_blocks(model, theta, ce, config.stick_gain, target.signal(t_fine, ctx),
-                              disturbance.signal(t_fine, ctx), np.interp(t_fine, t, res.n), config.fs, nw)
+        out = simulate_blocks(model, theta, ce, config.stick_gain, evaluate(target, t_fine, ctx),
+                              evaluate(disturbance, t_fine, ctx), np.interp(t_fine, t, res.n), config.fs, nw)
         x, e, u = out["x"], out["e"], out["u"]
     meta = {
         "units": "rad",

@@ -78,7 +78,7 @@ def noise_free(base, context) -> DataRecord | None:
     rec, problem = base.problem.record, base.problem
     model = base.model
     if not model.is_linear:
-        model = dataclasses.replace(model, drift=None, saturation=None)
+        model = model.linear_part()
     zero = np.zeros(rec.n)
     ft = rec.ft if rec.has("ft") else zero
     fd = rec.fd if rec.has("fd") else zero

@@ -74,7 +74,8 @@ class ForcingFunctionBase:
             try:
                 self.params = self.Params(**values)
             except ValidationError as exc:
-                raise PilotsimError(describe_validation_error(exc, f"forcing function {self.name!r}")) from None
+                raise PilotsimError(describe_validation_error(exc, f"forcing function {self.name!r}")
+                                    + valid_params_hint(exc, self.Params)) from None
 
     def signal(self, t: np.ndarray, context: ForcingContext) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -88,3 +89,54 @@ class ForcingFunctionBase:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"
+
+
+def valid_params_hint(exc: ValidationError, params: type[BaseModel]) -> str:
+    """`` (valid parameters: a, b, c)`` where the error is an unknown parameter, else empty."""
+    if not any(err.get("type") == "extra_forbidden" for err in exc.errors()):
+        return ""
+    names = list(params.model_fields)
+    return f" (valid parameters: {', '.join(names) if names else 'none'})"
+
+
+_BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+
+
+def describe_params(params: type[BaseModel]) -> list[dict[str, Any]]:
+    """Each field of a parameters model: name, type, default, range (from its ``gt``/``ge``/``lt``/``le``
+    constraints, as text such as ``> 0``), description; JSON-ready."""
+    from pydantic_core import PydanticUndefined
+
+    out = []
+    for name, f in params.model_fields.items():
+        bounds = [f"{sym} {getattr(m, key):g}" for m in f.metadata for key, sym in _BOUNDS.items()
+                  if getattr(m, key, None) is not None]
+        default = f.default if f.default is not PydanticUndefined else None
+        if f.default_factory is not None:
+            default = f.default_factory()
+        try:
+            import json
+
+            json.dumps(default)
+        except (TypeError, ValueError):
+            default = repr(default)
+        choices = _choices(f.annotation)
+        if choices:
+            bounds.append("one of " + ", ".join(map(str, choices)))
+        kind = "choice" if choices else _type_name(f.annotation)
+        out.append({"name": name, "type": kind, "default": default, "range": ", ".join(bounds) or None,
+                    "description": f.description or ""})
+    return out
+
+
+def _choices(annotation: Any) -> list[Any]:
+    import typing
+
+    if typing.get_origin(annotation) is typing.Literal:
+        return list(typing.get_args(annotation))
+    return [c for a in typing.get_args(annotation) for c in _choices(a)]
+
+
+def _type_name(annotation: Any) -> str:
+    text = annotation.__name__ if isinstance(annotation, type) else str(annotation)
+    return text.replace("typing.", "").replace("NoneType", "None")

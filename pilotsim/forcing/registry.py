@@ -1,115 +1,38 @@
-"""Find forcing functions through entry points; report broken or clashing plugins by name."""
+"""Forcing functions by name, through the one plugin loader (:mod:`pilotsim.plugins`).
+
+Bad parameters, unknown names, and plugins that fail when used all become one-line
+:class:`~pilotsim.errors.PilotsimError` messages naming the forcing function.
+"""
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
-from importlib import metadata
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
 from pilotsim.errors import PilotsimError, describe_validation_error
+from pilotsim.forcing.base import ForcingContext, describe_params, valid_params_hint
+from pilotsim.plugins import PluginFailure, PluginGroup, PluginInfo, PluginProblem, class_check, guarded
 
 GROUP = "pilotsim.forcing_functions"
+FORCING = PluginGroup(GROUP, "forcing function", class_check("Params", "signal"))
+
+__all__ = ["GROUP", "FORCING", "PluginInfo", "PluginProblem", "PluginFailure", "discover", "get_class", "create",
+           "evaluate", "spectrum", "describe_parameters"]
 
 
-@dataclass(frozen=True)
-class PluginInfo:
-    name: str
-    distribution: str
-    version: str
-    target: str  # "module:attr"
-    cls: type | None = None
-
-
-@dataclass(frozen=True)
-class PluginProblem:
-    name: str
-    distribution: str
-    reason: str
-
-
-def _dist(ep: metadata.EntryPoint) -> tuple[str, str]:
-    dist = getattr(ep, "dist", None)
-    if dist is None:
-        return "unknown", "unknown"
-    return dist.metadata["Name"] or "unknown", dist.version or "unknown"
-
-
-def _entry_points(group: str) -> list[metadata.EntryPoint]:
-    return list(metadata.entry_points(group=group))
-
-
-def load_group(group: str, check) -> tuple[dict[str, PluginInfo], list[PluginProblem]]:
-    """Load every entry point of ``group``. ``check(obj)`` returns None or the reason it is unusable.
-
-    A plugin that fails to import or to pass ``check`` is a problem, not a crash; a name offered by
-    two distributions is refused for both, so the user sees the clash instead of a silent choice.
-    """
-    found: dict[str, list[PluginInfo]] = {}
-    problems: list[PluginProblem] = []
-    seen: set[tuple[str, str, str]] = set()
-    for ep in _entry_points(group):
-        dist, version = _dist(ep)
-        key = (ep.name, dist, ep.value)
-        if key in seen:  # the same distribution seen twice on sys.path
-            continue
-        seen.add(key)
-        try:
-            obj = ep.load()
-        except Exception as exc:  # a plugin's import can fail in any way
-            problems.append(PluginProblem(ep.name, dist, f"failed to load: {type(exc).__name__}: {exc}"))
-            continue
-        reason = check(obj)
-        if reason:
-            problems.append(PluginProblem(ep.name, dist, reason))
-            continue
-        found.setdefault(ep.name, []).append(PluginInfo(ep.name, dist, version, ep.value, obj))
-    plugins: dict[str, PluginInfo] = {}
-    for name, infos in found.items():
-        if len(infos) == 1:
-            plugins[name] = infos[0]
-        else:
-            who = " and ".join(f"{i.distribution} {i.version} ({i.target})" for i in infos)
-            for i in infos:
-                problems.append(PluginProblem(name, i.distribution, f"name clash: {name!r} is provided by {who}"))
-    return plugins, problems
-
-
-def class_check(*attrs: str):
-    """A ``check`` for load_group: the object must be a class defining ``attrs``."""
-
-    def check(obj: Any) -> str | None:
-        if not isinstance(obj, type):
-            return "is not a class"
-        for attr in attrs:
-            if not hasattr(obj, attr):
-                return f"does not define {attr!r}"
-        return None
-
-    return check
-
-
-def lookup(plugins: dict[str, PluginInfo], problems, name: str, what: str) -> type:
-    """The class of plugin ``name``, or a one-line error saying why it is unusable or unknown."""
-    if name in plugins:
-        return plugins[name].cls  # type: ignore[return-value]
-    for p in problems:
-        if p.name == name:
-            raise PilotsimError(f"{what} {name!r} is unusable: {p.reason}")
-    raise PilotsimError(f"unknown {what} {name!r} (available: {', '.join(sorted(plugins)) or 'none'})")
-
-
-@functools.lru_cache(maxsize=None)
 def discover() -> tuple[dict[str, PluginInfo], tuple[PluginProblem, ...]]:
-    """All forcing-function plugins, and the problems met loading them (cached per process)."""
-    plugins, problems = load_group(GROUP, class_check("Params", "signal"))
-    return plugins, tuple(problems)
+    """All forcing-function plugins and the problems met loading them (loaded once per process);
+    warns about the problems on stderr, once."""
+    return FORCING.discover()
+
+
+discover.cache_clear = FORCING.reset  # type: ignore[attr-defined]  # the name older tests used
 
 
 def get_class(name: str) -> type:
-    return lookup(*discover(), name, "forcing function")
+    return FORCING.get_class(name)
 
 
 def create(name: str, params: dict[str, Any] | None = None):
@@ -118,10 +41,51 @@ def create(name: str, params: dict[str, Any] | None = None):
     try:
         validated = cls.Params(**dict(params or {}))
     except ValidationError as exc:
-        raise PilotsimError(describe_validation_error(exc, f"forcing function {name!r}")) from None
-    try:
+        raise PilotsimError(describe_validation_error(exc, f"forcing function {name!r}")
+                            + valid_params_hint(exc, cls.Params)) from None
+    except Exception as exc:  # a third-party Params may fail in any way
+        raise PluginFailure(f"forcing function {name!r} failed to check its parameters: {type(exc).__name__}: "
+                            f"{exc}", name, "forcing function") from None
+    with guarded("forcing function", name, "its constructor"):
         return cls(validated)
-    except PilotsimError:
-        raise
-    except Exception as exc:  # a third-party constructor may fail in any way
-        raise PilotsimError(f"forcing function {name!r} failed to start: {type(exc).__name__}: {exc}") from None
+
+
+def _name(ff) -> str:
+    return str(getattr(ff, "name", type(ff).__name__))
+
+
+def evaluate(ff, t: np.ndarray, context: ForcingContext) -> np.ndarray:
+    """``ff.signal(t, context)`` as a float array of t's shape, all finite; a failure of the plugin
+    is a one-line :class:`~pilotsim.plugins.PluginFailure` naming it."""
+    name = _name(ff)
+    with guarded("forcing function", name, "signal"):
+        out = np.asarray(ff.signal(t, context), float)
+    if out.shape != np.shape(t) or not np.all(np.isfinite(out)):
+        raise PluginFailure(f"forcing function {name!r} returned a signal of the wrong shape ({out.shape} for "
+                            f"{np.shape(t)} times) or with non-finite values", name, "forcing function")
+    return out
+
+
+def spectrum(ff, context: ForcingContext):
+    """The forcing function's analytic Fourier transform as a function of omega, or None where it has
+    none; calls of it fail as one-line :class:`~pilotsim.plugins.PluginFailure` errors too."""
+    name = _name(ff)
+    with guarded("forcing function", name, "fourier"):
+        probe = ff.fourier(np.array([1.0]), context)
+    if probe is None:
+        return None
+
+    def transform(omega: np.ndarray) -> np.ndarray:
+        with guarded("forcing function", name, "fourier"):
+            out = np.asarray(ff.fourier(omega, context), complex)
+        if out.shape != np.shape(omega) or not np.all(np.isfinite(out)):
+            raise PluginFailure(f"forcing function {name!r} returned a Fourier transform of the wrong shape or "
+                                "with non-finite values", name, "forcing function")
+        return out
+
+    return transform
+
+
+def describe_parameters(cls: type) -> list[dict[str, Any]]:
+    """The parameters of a forcing-function class: name, default, range, description (``pilotsim plugins``)."""
+    return describe_params(cls.Params)

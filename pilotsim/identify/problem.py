@@ -58,7 +58,7 @@ class Problem:
 
     @staticmethod
     def _drift_time(nw: int) -> np.ndarray:
-        """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (gain drift)."""
+        """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (visual gains)."""
         return (np.arange(nw) - (nw - 1) / 2) / nw
 
     def decimated(self, q: int) -> "Problem":
@@ -107,16 +107,16 @@ class Problem:
         resp = model.response(self.omega, theta)
         if model.is_linear:
             return self._to_time(sum(resp[k] * self.spectra[k] for k in model.inputs))
+        # the non-LTI hook (pilotsim.models): u = f(g(tau) * visual + others)
         others = [k for k in model.inputs if k != "e"]
         u = self._to_time(sum(resp[k] * self.spectra[k] for k in others)) if others else 0.0
         if "e" in resp:
             visual = self._to_time(resp["e"] * self.spectra["e"])
-            if model.drift:
-                visual = visual * (1 + theta[..., model.index[model.drift], None] * self.tau)
+            if model.visual_gains:
+                visual = visual * model.visual_factor(self.tau, theta)
             u = u + visual
-        if model.saturation:
-            limit = theta[..., model.index[model.saturation], None]
-            u = np.clip(u, -limit, limit)
+        if model.nonlinearities:
+            u = model.apply_nonlinearities(np.asarray(u, float), theta)
         return u
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
@@ -139,7 +139,7 @@ class Problem:
         return np.swapaxes(self._to_time(total), -1, -2)
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
-        """Central differences, for models with a drift or a saturation (not analytic there)."""
+        """Central differences, for models with visual gains or output nonlinearities (not analytic there)."""
         if theta.ndim != 1:
             return np.stack([self._jacobian_fd(t) for t in theta])
         span = self.model.upper - self.model.lower
