@@ -183,7 +183,11 @@ def _checked(owner: str, what: str, out, shape: tuple[int, ...]) -> np.ndarray:
     from pilotsim.plugins import PluginFailure
 
     out = np.asarray(out, float)
-    if np.broadcast_shapes(out.shape, shape) != shape or not np.all(np.isfinite(out)):
+    try:
+        fits = np.broadcast_shapes(out.shape, shape) == shape
+    except ValueError:
+        fits = False
+    if not fits or not np.all(np.isfinite(out)):
         raise PluginFailure(f"effect {owner!r}: its {what} returned an array of shape {out.shape} for {shape}, "
                             "or non-finite values", owner, "effect")
     return np.broadcast_to(out, shape)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pilotsim.errors import PilotsimError
-from pilotsim.forcing import ForcingContext, create, discover, registry
+from pilotsim.forcing import ForcingContext, create, discover
 from pilotsim.forcing.builtin import TABLE2_DISTURBANCE, TABLE2_TARGET
 from pilotsim.plant import parse_controlled_element
 
@@ -119,45 +119,7 @@ def test_disturbance_scaling_follows_the_controlled_element():
     assert np.sum((np.rad2deg(amp) / omega) ** 2) / 2 == pytest.approx(1.5)
 
 
-# -- plugin loading -----------------------------------------------------------------------------
-class _FakeEP:
-    def __init__(self, name, value, loader, dist="fake-dist"):
-        self.name, self.value, self._loader = name, value, loader
-        self.dist = type("D", (), {"metadata": {"Name": dist}, "version": "9.9"})()
-
-    def load(self):
-        return self._loader()
-
-
-def _boom():
-    raise ImportError("No module named 'missing_dependency'")
-
-
-def test_broken_and_clashing_plugins_are_reported_by_name(monkeypatch):
-    real = registry._entry_points(registry.GROUP)
-    from pilotsim.forcing.builtin import Ramp, Zero
-
-    fakes = [_FakeEP("broken", "broken_mod:X", _boom),
-             _FakeEP("twice", "a:Zero", lambda: Zero, dist="dist-a"),
-             _FakeEP("twice", "b:Ramp", lambda: Ramp, dist="dist-b"),
-             _FakeEP("notaclass", "c:f", lambda: (lambda: None))]
-    monkeypatch.setattr(registry, "_entry_points", lambda group: real + fakes)
-    registry.discover.cache_clear()
-    try:
-        plugins, problems = registry.discover()
-        reasons = {p.name: p.reason for p in problems}
-        assert "No module named 'missing_dependency'" in reasons["broken"]
-        assert "name clash" in reasons["twice"] and "dist-a" in reasons["twice"] and "dist-b" in reasons["twice"]
-        assert "not a class" in reasons["notaclass"]
-        assert "twice" not in plugins and "broken" not in plugins
-        # the rest keeps working
-        assert create("ramp", {"rate": 3}).params.rate == 3
-        with pytest.raises(PilotsimError, match="unusable: name clash"):
-            create("twice", {})
-    finally:
-        registry.discover.cache_clear()
-
-
+# -- plugin loading: the loader's rules are tested in test_plugins.py ------------------------------
 def test_third_party_plugin_package_is_used_like_a_builtin():
     plugins, _ = discover()
     if "multiramp" not in plugins:
