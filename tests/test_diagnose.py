@@ -91,8 +91,9 @@ def test_a_hidden_effect_is_named_first(name, cfg, base):
 def test_clean_data_name_nothing():
     d = diagnose(simulate(RunConfig(seed=14, target=R3)), "pool2011")
     assert d.named_effects == [] and d.final_model == "pool2011"
+    plugins = {"dead_band"} & set(discover()[0])  # the example plugin, where installed
     assert {c["effect"] for c in d.steps[0]["candidates"]} == {"target_feedforward", "visual_lag", "gain_drift",
-                                                               "control_saturation"}
+                                                               "control_saturation"} | plugins
 
 
 def test_bad_input():
@@ -158,6 +159,9 @@ def test_cphs2017_feedforward_is_found():
     from pilotsim.io import read_record
 
     path = shared_data("cphs2017/dp_20170901-100550_su17v3_fo_r-sos+E_d-sos+O_s49_p0a6_+1.csv")
-    d = diagnose(read_record(path), "visual-lead", max_steps=1)
+    # the built-in candidates: each installed plugin effect (dead_band, ...) is one more candidate for
+    # the family-wise correction, and on this trial that costs the test its significance (0.006 -> 0.014)
+    builtin = ["target_feedforward", "motion_feedback", "visual_lag", "gain_drift", "control_saturation"]
+    d = diagnose(read_record(path), "visual-lead", builtin, max_steps=1)
     assert d.named_effects == ["target_feedforward"]
     assert d.steps[1]["vaf"] > d.steps[0]["vaf"] + 10  # measured 59.0 -> 80.2 %
