@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 import json
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -54,15 +53,9 @@ def parse_pairs(pairs: tuple[str, ...], option: str) -> dict[str, Any]:
 
 
 def load_toml(path: str | None) -> dict[str, Any]:
-    if path is None:
-        return {}
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise PilotsimError(f"{path}: cannot read config ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PilotsimError(f"{path}: not valid TOML ({exc})") from None
+    from pilotsim.io import load_toml as load
+
+    return load(path)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

@@ -11,6 +11,7 @@ import io as _io
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -63,29 +64,65 @@ def read_csv(path: Path) -> DataRecord:
     if not body:
         raise PilotsimError(f"{path}: no data rows")
     try:
-        data = np.loadtxt(_io.StringIO("\n".join(body)), delimiter=",", ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loadtxt's "input contained no data": refused below
+            data = np.loadtxt(_io.StringIO("\n".join(body)), delimiter=",", ndmin=2)
     except ValueError as exc:
         raise PilotsimError(f"{path}: a data row is not {len(header)} numbers ({str(exc).splitlines()[0]})") from None
+    if data.shape[0] == 0:
+        raise PilotsimError(f"{path}: no data rows")
     if data.shape[1] != len(header):
         raise PilotsimError(f"{path}: {data.shape[1]} values per row but {len(header)} columns in the header")
     return _record(path, {h: data[:, j] for j, h in enumerate(header)}, metadata)
 
 
+def _short(exc: BaseException) -> str:
+    """``Type: first line of the message``, for one-line errors about files a library could not parse."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _numeric(path: Path, name: str, value: Any) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiub":
+        raise PilotsimError(f"{path}: {name!r} is not a numeric array (dtype {a.dtype})")
+    return a.astype(float).ravel()
+
+
 def read_npz(path: Path) -> DataRecord:
     try:
-        with np.load(path, allow_pickle=False) as z:
-            columns = {k: np.asarray(z[k], float).ravel() for k in z.files if k != "metadata"}
-            metadata = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
-    except (OSError, ValueError) as exc:
-        raise PilotsimError(f"{path}: unreadable file ({exc})") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = np.load(path, allow_pickle=False)
+    except Exception as exc:  # numpy and zipfile raise many types for a damaged file
+        raise PilotsimError(f"{path}: unreadable file ({_short(exc)})") from None
+    if not isinstance(loaded, np.lib.npyio.NpzFile):
+        raise PilotsimError(f"{path}: not an .npz archive (a single array, as .npy writes)")
+    try:
+        with loaded as z:
+            raw = {k: z[k] for k in z.files}
+    except Exception as exc:  # a damaged member, a pickled (object) array, ...
+        raise PilotsimError(f"{path}: unreadable file ({_short(exc)})") from None
+    columns = {k: _numeric(path, k, v) for k, v in raw.items() if k != "metadata"}
+    metadata: dict[str, Any] = {}
+    if "metadata" in raw:
+        try:
+            metadata = json.loads(str(raw["metadata"]))
+        except ValueError:
+            raise PilotsimError(f"{path}: metadata is not JSON") from None
+        if not isinstance(metadata, dict):
+            raise PilotsimError(f"{path}: metadata is not a JSON object (got {type(metadata).__name__})")
     return _record(path, columns, metadata)
 
 
-def _mat_struct_fields(value: Any) -> dict[str, Any]:
+def _mat_struct_fields(value: Any) -> dict[str, Any] | None:
+    """The fields of a MATLAB struct (of its first element), {} for an empty one, None if no struct."""
     if isinstance(value, np.ndarray) and value.dtype.names:
+        if value.size == 0:
+            return {}
         item = value.ravel()[0]
         return {name: item[name] for name in value.dtype.names}
-    return {}
+    return None
 
 
 def read_mat(path: Path, group: str | None = None) -> DataRecord:
@@ -94,13 +131,15 @@ def read_mat(path: Path, group: str | None = None) -> DataRecord:
     try:
         mat = scipy.io.loadmat(path)
     except Exception as exc:  # scipy raises several types for a bad file
-        raise PilotsimError(f"{path}: unreadable file ({exc.__class__.__name__}: {exc})") from None
+        raise PilotsimError(f"{path}: unreadable file ({_short(exc)})") from None
     top = {k: v for k, v in mat.items() if not k.startswith("__")}
     if group is not None:
         fields = _mat_struct_fields(top.get(group))
-        if not fields:
-            structs = [k for k, v in top.items() if _mat_struct_fields(v)]
+        if fields is None:
+            structs = [k for k, v in top.items() if _mat_struct_fields(v) is not None]
             raise PilotsimError(f"{path}: no struct named {group!r} (structs: {', '.join(structs) or 'none'})")
+        if not fields:
+            raise PilotsimError(f"{path}: struct {group!r} is empty")
         top.update(fields)
     columns: dict[str, np.ndarray] = {}
     for k, v in top.items():
@@ -129,6 +168,23 @@ def read_record(path: str | os.PathLike, group: str | None = None) -> DataRecord
     if suffix == ".mat":
         return read_mat(p, group)
     raise PilotsimError(f"{p}: unknown file type {suffix or '(none)'!r} (use .csv, .npz or .mat)")
+
+
+def load_toml(path: str | os.PathLike | None) -> dict[str, Any]:
+    """A TOML config file as a dict ({} for None); unreadable or invalid files are one-line errors."""
+    import tomllib
+
+    if path is None:
+        return {}
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except OSError as exc:
+        raise PilotsimError(f"{path}: cannot read config ({exc.strerror or type(exc).__name__})") from None
+    except UnicodeDecodeError as exc:
+        raise PilotsimError(f"{path}: not valid TOML (not UTF-8 text at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PilotsimError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
 
 
 def _meta_text(value: Any) -> str:

@@ -140,6 +140,40 @@ def build_model(config: RunConfig, ce: ControlledElement) -> PilotModel:
     return model
 
 
+@dataclass
+class PreparedRun:
+    """A run checked and set up, before anything is simulated."""
+
+    config: RunConfig
+    controlled_element: ControlledElement
+    model: PilotModel
+    theta: np.ndarray
+    context: ForcingContext
+    target: object
+    disturbance: object
+
+
+def prepare_run(config: RunConfig | dict) -> PreparedRun:
+    """Validate a run (a RunConfig or a plain dict, as from a TOML file): its controlled element,
+    model, effects, parameters and forcing functions. Every problem is a one-line PilotsimError."""
+    if not isinstance(config, RunConfig):
+        from pydantic import ValidationError
+
+        from pilotsim.errors import describe_validation_error
+
+        try:
+            config = RunConfig(**config)
+        except ValidationError as exc:
+            raise PilotsimError(describe_validation_error(exc, "run configuration")) from None
+    ce = parse_controlled_element(config.controlled_element)
+    model = build_model(config, ce)
+    theta = model.vector(config.params)
+    ctx = forcing_context(config, ce)
+    target = create(config.target.name, config.target.params)
+    disturbance = create(config.disturbance.name, config.disturbance.params)
+    return PreparedRun(config, ce, model, theta, ctx, target, disturbance)
+
+
 def simulate(config: RunConfig) -> DataRecord:
     """Run one closed-loop simulation; the record carries its provenance as metadata.
 
@@ -150,14 +184,11 @@ def simulate(config: RunConfig) -> DataRecord:
     fraction of the linear run's peak |u| over the window. A plugin failing in any call is a
     one-line :class:`~pilotsim.plugins.PluginFailure` naming it.
     """
-    ce = parse_controlled_element(config.controlled_element)
-    model = build_model(config, ce)
-    theta = model.vector(config.params)
-    ctx = forcing_context(config, ce)
+    run = prepare_run(config)
+    ce, model, theta, ctx = run.controlled_element, run.model, run.theta, run.context
+    target, disturbance = run.target, run.disturbance
     n = int(round(config.duration * config.fs))
     t = np.arange(n) / config.fs
-    target = create(config.target.name, config.target.params)
-    disturbance = create(config.disturbance.name, config.disturbance.params)
     ft = evaluate(target, t, ctx)
     fd = evaluate(disturbance, t, ctx)
     noise = np.random.default_rng(config.seed).standard_normal(n)
@@ -203,13 +234,4 @@ def simulate(config: RunConfig) -> DataRecord:
 
 def simulate_config(config: RunConfig | dict) -> DataRecord:
     """:func:`simulate` from a RunConfig or a plain dict (validated, errors in one line)."""
-    if not isinstance(config, RunConfig):
-        from pydantic import ValidationError
-
-        from pilotsim.errors import describe_validation_error
-
-        try:
-            config = RunConfig(**config)
-        except ValidationError as exc:
-            raise PilotsimError(describe_validation_error(exc, "run configuration")) from None
-    return simulate(config)
+    return simulate(prepare_run(config).config)
