@@ -30,7 +30,7 @@ def test_the_function_is_a_dead_band(plugin):
     from pilotsim_deadband import dead_band
 
     u = np.array([-0.3, -0.1, -0.05, 0.0, 0.04, 0.1, 0.25])
-    np.testing.assert_array_equal(dead_band(u, 0.1), [-0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.15])
+    np.testing.assert_allclose(dead_band(u, 0.1), [-0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.15], rtol=0, atol=1e-15)
 
 
 def test_neutral_is_the_base_model_and_a_second_one_is_refused(plugin):
@@ -41,7 +41,8 @@ def test_neutral_is_the_base_model_and_a_second_one_is_refused(plugin):
     rec = simulate(RunConfig(seed=3, duration=30, measurement_window=25))
     u0 = Problem(rec, base).predict(base.nominal)
     u1 = Problem(rec, ext).predict(ext.vector(plugin.neutral(ctx)))
-    np.testing.assert_array_equal(u1, u0)
+    # the same sums taken in another order (visual and other channels apart): round-off only
+    np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-12 * np.abs(u0).max())
     assert plugin.unsuitable(ext) == "the model has a dead band already"
     with pytest.raises(PilotsimError, match="cannot extend model"):
         extend_model(ext, ["dead_band"], ctx)
@@ -76,10 +77,22 @@ def test_hidden_by_simulate_and_named_by_diagnose(plugin, tmp_path):
     d = json.loads(r.stdout)
     assert d["named_effects"] == ["dead_band"], d["steps"][0]["candidates"]
     before, after = d["steps"][0], d["steps"][1]
-    # the gap to the true model (its VAF on these data, remnant and all) shrinks
-    model = extend_model(get_model("pool2011"), ["dead_band"], EffectContext())
-    ceiling = Problem(rec, model).vaf(model.vector(true, check_bounds=False))
-    assert after["vaf"] > before["vaf"] and ceiling - after["vaf"] < 0.5 * (ceiling - before["vaf"]), \
-        (before["vaf"], after["vaf"], ceiling)
-    est = next(c for c in before["candidates"] if c["effect"] == "dead_band")["parameters"]["u_dead"]
-    assert est == pytest.approx(true["u_dead"], rel=0.25)  # known parameter, refit within its bounds
+    # a nested model cannot fit worse; at least 1 point (measured 72.4 -> 74.7 %) so that a refit
+    # that barely moved fails. (The true parameters give only 73.1 %: the remnant passes through
+    # the dead band in the data, so the output-error fit prefers a narrower band, see the next test.)
+    assert after["vaf"] > before["vaf"] + 1.0 and after["bic"] < before["bic"], (before["vaf"], after["vaf"])
+
+
+def test_the_width_is_identified_from_noise_free_data(plugin):
+    """Known parameters, no remnant: a refit of the extended model from the neutral width (0) and
+    perturbed pilot parameters recovers u_dead to 2 % (the simulator and the identification's
+    prediction differ by their discretization, 0.1-0.3 % RMS of u)."""
+    from pilotsim.identify.fast import refine
+
+    rec = simulate(RunConfig(seed=5, effects=["dead_band"], params={"u_dead": 0.02}, remnant_ratio=0.0))
+    ctx = EffectContext(u_peak=float(np.abs(rec.u).max()))
+    model = extend_model(get_model("pool2011"), ["dead_band"], ctx)
+    start = model.vector({**{k: 1.1 * v for k, v in get_model("pool2011").as_dict(get_model("pool2011").nominal)
+                             .items()}, "u_dead": 0.0})
+    res = refine(Problem(rec, model), start, max_nfev=200)
+    assert model.as_dict(res.x)["u_dead"] == pytest.approx(0.02, rel=0.02), model.as_dict(res.x)
