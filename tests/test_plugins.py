@@ -3,6 +3,7 @@ when used, and what `pilotsim plugins` reports. The fake plugins are a real dist
 temporary ``*.dist-info`` with entry points on sys.path, found by importlib.metadata like any other."""
 
 import json
+import re
 import sys
 import textwrap
 
@@ -225,3 +226,28 @@ def test_a_nonlinearity_failing_in_use_names_its_effect():
                                           nonlinearities=(OutputNonlinearity("bad_shape", ("k",), bad),))
     with pytest.raises(PluginFailure, match="effect 'bad_shape': its output nonlinearity returned"):
         m.apply_nonlinearities(np.ones(10), m.nominal)
+
+
+def test_the_documented_effect_api_is_the_real_one():
+    """docs/plugins.md names the public model API and the effect protocol; each name must exist
+    (and the built-ins must use no private model helpers, as a plugin cannot)."""
+    from pathlib import Path
+
+    import pilotsim.effects as effects_module
+    import pilotsim.models as models
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "plugins.md").read_text()
+    for name in ("Parameter", "Channel", "Sensor", "VisualGain", "OutputNonlinearity", "PilotModel", "resolve_sensor",
+                 "linear_drift", "clip", "MOTION", "VISUAL", "SENSORS", "get_model", "PRESETS"):
+        assert hasattr(models, name), name
+        assert re.search(rf"\b{name}\b", text), f"{name} is not documented"
+    for method in ("extended", "visual_channel", "replace_channel", "linear_part", "visual_factor",
+                   "apply_nonlinearities", "vector", "as_dict"):
+        assert callable(getattr(models.PilotModel, method)) and f".{method}" in text, method
+    for method in ("parameters", "neutral", "unsuitable", "extend", "probes"):
+        assert f"def {method}(self" in text, method
+    assert hasattr(effects_module, "safe_extend") and "safe_extend(effect, model, context)" in text
+    source = (root / "pilotsim" / "effects.py").read_text()
+    for private in ("_with(", "object.__new__", "dataclasses.replace", "._nm(", "._channel(", "_sensor("):
+        assert private not in source, private
