@@ -65,7 +65,9 @@ def test_simulator_and_identification_agree_on_the_dead_band(plugin):
 def test_hidden_by_simulate_and_named_by_diagnose(plugin, tmp_path):
     runner = CliRunner()
     data = tmp_path / "db.csv"
-    r = runner.invoke(cli, ["simulate", "--effect", "dead_band", "--seed", "21", "-o", str(data)])
+    # a 50 s run (40.96 s window) keeps the test short; the 90 s run is in docs/plugins.md
+    r = runner.invoke(cli, ["simulate", "--effect", "dead_band", "--seed", "21", "--duration", "50",
+                            "--measurement-window", "40.96", "-o", str(data)])
     assert r.exit_code == 0, r.output
     rec = read_record(data)
     assert rec.metadata["effects"] == ["dead_band"]
@@ -77,9 +79,10 @@ def test_hidden_by_simulate_and_named_by_diagnose(plugin, tmp_path):
     d = json.loads(r.stdout)
     assert d["named_effects"] == ["dead_band"], d["steps"][0]["candidates"]
     before, after = d["steps"][0], d["steps"][1]
-    # a nested model cannot fit worse; at least 1 point (measured 72.4 -> 74.7 %) so that a refit
-    # that barely moved fails. (The true parameters give only 73.1 %: the remnant passes through
-    # the dead band in the data, so the output-error fit prefers a narrower band, see the next test.)
+    # a nested model cannot fit worse; at least 1 point (measured 72.2 -> 75.9 %) so that a refit
+    # that barely moved fails. (The true parameters fit worse than the refit: the remnant passes
+    # through the dead band in the data, so the output-error fit prefers a narrower band, see the
+    # next test and docs/plugins.md.)
     assert after["vaf"] > before["vaf"] + 1.0 and after["bic"] < before["bic"], (before["vaf"], after["vaf"])
 
 
