@@ -28,10 +28,13 @@ def _record(path: Path, columns: dict[str, np.ndarray], metadata: dict[str, Any]
     known = {k: v for k, v in columns.items() if k in SIGNALS}
     extra = {k: v for k, v in columns.items() if k not in SIGNALS}
     try:
-        return DataRecord(**known, extra=extra, metadata=metadata)
+        record = DataRecord(**known, extra=extra, metadata=metadata)
     except ValidationError as exc:
         raise PilotsimError(f"{path}: " + "; ".join(e["msg"].removeprefix("Value error, ")
                                                     for e in exc.errors())) from None
+    if not (np.isfinite(record.fs) and record.fs > 0):  # time steps too small for a float (found by fuzzing)
+        raise PilotsimError(f"{path}: time steps of {record.t[1] - record.t[0]:g} s give no finite sample rate")
+    return record
 
 
 def _parse_meta_value(text: str) -> Any:

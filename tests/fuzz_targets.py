@@ -32,7 +32,8 @@ META_VALUES = st.one_of(NUMBER_TOKENS, st.text(max_size=12), st.sampled_from(["[
 
 
 def _uniform_t(n: int, fs: float, t0: float) -> np.ndarray:
-    return t0 + np.arange(n) / fs
+    step = 1e-320 if fs > 1e308 else 1.0 / fs
+    return t0 + np.arange(n) * step
 
 
 @st.composite
@@ -51,7 +52,7 @@ def csv_bytes(draw) -> bytes:
         lines = [f"# {draw(META_KEYS)}: {draw(META_VALUES)}" for _ in range(draw(st.integers(0, 3)))]
         cols = draw(st.lists(NAMES, min_size=0, max_size=7))
         n = draw(st.sampled_from([0, 1, 15, 16, 17, 40]))
-        fs = draw(st.sampled_from([100.0, 1.0, 1e-300, 1e300, 3.3]))
+        fs = draw(st.sampled_from([100.0, 1.0, 1e-300, 1e300, 3.3, 1e320]))  # 1e320: denormal steps
         t = _uniform_t(n, fs, draw(st.sampled_from([0.0, -5.0, 1e308, float("nan")])))
     lines.append(",".join(cols))
     for i in range(n):

@@ -61,3 +61,36 @@ def test_the_fuzzers_reach_both_outcomes():
         collect()
         seen[name] = outcomes
     assert all(v == {"ok", "error"} for v in seen.values()), seen
+
+
+def _npy_bytes():
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, np.arange(20.0))
+    return buf.getvalue()
+
+
+def _empty_struct_mat():
+    import io
+
+    import numpy as np
+    import scipy.io
+
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {"t": np.arange(20) / 100.0, "s": np.zeros((0, 1), dtype=[("t", object), ("u", object)])})
+    return buf.getvalue()
+
+
+def test_what_the_fuzzing_found_is_a_one_line_error():
+    """Each of these gave a traceback before (EOFError, BadZipFile, AttributeError, IndexError,
+    UnicodeDecodeError) or a record with an infinite sample rate."""
+    tiny = ("t,u\n" + "\n".join(f"{i * 1e-320!r},1.0" for i in range(16))).encode()
+    cases = [(b"", ".npz", None), (b"PK\x05\x06", ".npz", None), (_npy_bytes(), ".npz", None),
+             (_empty_struct_mat(), ".mat", "s"), (tiny, ".csv", None)]
+    for data, suffix, group in cases:
+        assert ft.read_file(data, suffix, group) == "error", (data[:20], suffix)
+    assert ft.load_run_config(b'model = "\xff"') == "error"
+    assert ft.load_sweep_config(b"\xfe\xff") == "error"
