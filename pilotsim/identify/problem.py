@@ -58,7 +58,7 @@ class Problem:
 
     @staticmethod
     def _drift_time(nw: int) -> np.ndarray:
-        """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (visual gains)."""
+        """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (gain drift)."""
         return (np.arange(nw) - (nw - 1) / 2) / nw
 
     def decimated(self, q: int) -> "Problem":
@@ -139,7 +139,7 @@ class Problem:
         return np.swapaxes(self._to_time(total), -1, -2)
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
-        """Central differences, for models with visual gains or output nonlinearities (not analytic there)."""
+        """Central differences, for models with a drift or a saturation (not analytic there)."""
         if theta.ndim != 1:
             return np.stack([self._jacobian_fd(t) for t in theta])
         span = self.model.upper - self.model.lower
