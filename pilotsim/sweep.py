@@ -237,6 +237,7 @@ class SweepConfig(BaseModel):
         """Resolve every condition and build each one's forcing functions, so that an unknown plugin,
         parameter or condition fails before anything is written; the runs by condition."""
         from pilotsim.forcing import create
+        from pilotsim.forcing.registry import evaluate
         from pilotsim.plant import parse_controlled_element
         from pilotsim.simulate import forcing_context
 
@@ -247,7 +248,7 @@ class SweepConfig(BaseModel):
             for what, spec in (("target", run.target), ("disturbance", run.disturbance)):
                 try:
                     ff = create(spec.name, spec.params)
-                    ff.signal(t[:2], ctx)
+                    evaluate(ff, t[:2], ctx)
                 except PilotsimError as exc:
                     raise PilotsimError(f"condition {n}, {what}: {exc}") from None
         return runs
