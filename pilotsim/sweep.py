@@ -153,18 +153,54 @@ class SweepSummary:
 Progress = Callable[[int, int], None]
 
 
-def _ignore_sigint() -> None:
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+_limited_pid: int | None = None
+
+
+def limit_threads() -> None:
+    """One thread for every BLAS/OpenMP pool in this process (a sweep's parallelism is its workers:
+    each task is small, and a BLAS that starts a thread per core in every worker oversubscribes the
+    cores). Done in the worker itself, once per process, so the user's environment does not matter;
+    libraries loaded later get the environment variables."""
+    global _limited_pid
+    if _limited_pid == os.getpid():
+        return
+    for var in _THREAD_VARS:
+        os.environ[var] = "1"
+    import scipy.fft  # noqa: F401  the libraries a task uses, loaded before their pools are limited
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+    _limited_pid = os.getpid()
+
+
+def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    limit_threads()
+
+
+def run_task_limited(config: SweepConfig, task: Task) -> dict[str, Any]:
+    """``run_task`` with the process's thread pools limited to one thread (the Dask task)."""
+    limit_threads()
+    return run_task(config, task)
 
 
 def _run_local(config, tasks, workers, on_row):
     if workers <= 1:
-        for task in tasks:
-            on_row(run_task(config, task))
+        from threadpoolctl import threadpool_limits
+
+        import scipy.fft  # noqa: F401
+        import scipy.linalg  # noqa: F401
+
+        with threadpool_limits(limits=1):  # as in a worker process; restored afterwards
+            for task in tasks:
+                on_row(run_task(config, task))
         return
     in_flight = set()
     pending = iter(tasks)
-    with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
         try:
             while True:
                 while len(in_flight) < 4 * workers:
@@ -200,7 +236,7 @@ def connect_dask(address: str):
 def _run_dask(config, tasks, client, on_row):
     from distributed import as_completed
 
-    futures = client.map(run_task, [config] * len(tasks), tasks, pure=False)
+    futures = client.map(run_task_limited, [config] * len(tasks), tasks, pure=False)
     try:
         for future in as_completed(futures):
             on_row(future.result())

@@ -59,7 +59,7 @@ def test_gauss_newton_and_trust_region_meet_at_the_same_optimum():
     m = get_model("pool2011")
     problem = Problem(rec, m)
     start = m.nominal * np.array([1.1, 0.9, 1.1, 1.05, 0.95, 1.05, 1.1])
-    gn, ok = gauss_newton(problem, start)
+    gn, ok, _ = gauss_newton(problem, start)
     trf = refine(problem, m.nominal * 0.95)
     assert ok
     np.testing.assert_allclose(gn, trf.x, rtol=1e-4)

@@ -27,28 +27,28 @@ def identify(record: DataRecord, model: PilotModel | str = "pool2011", estimator
     if estimator not in ESTIMATORS:
         raise PilotsimError(f"unknown estimator {estimator!r} (use {' or '.join(ESTIMATORS)})")
     problem = Problem(record, model, window, initial)
-    t0 = time.perf_counter()
+    # the estimator's modules are imported before the clock starts: ``seconds`` is the fit alone
     if estimator == "fast":
-        from pilotsim.identify.fast import fit_fast
-
-        theta, converged = fit_fast(problem, seed)
+        from pilotsim.identify.fast import fit_fast as fit
     else:
-        from pilotsim.identify.genetic import fit_paper
-
-        theta, converged = fit_paper(problem, seed)
+        from pilotsim.identify.genetic import fit_paper as fit
+    t0 = time.perf_counter()
+    theta, converged = fit(problem, seed)
     seconds = time.perf_counter() - t0
     return result_for(problem, theta, estimator, converged, seconds)
 
 
 def result_for(problem: Problem, theta: np.ndarray, estimator: str, converged: bool, seconds: float) -> FitResult:
     model = problem.model
-    se, _ = problem.standard_errors(theta)
-    robust = problem.robust_standard_errors(theta)
-    cost = float(problem.cost(theta))
+    jac, r = problem.jacobian(theta), problem.residuals(theta)  # once, for all the statistics below
+    se, _ = problem.standard_errors(theta, jac=jac, r=r)
+    robust = problem.robust_standard_errors(theta, jac=jac, r=r)
+    cost = float(np.mean(r * r))
+    vaf = 100.0 * (1.0 - float(np.var(r)) / problem.u_var)
     return FitResult(
         model=model.name, estimator=estimator, estimates=model.as_dict(theta),
         std_errors={n: float(v) for n, v in zip(model.names, se)},
-        std_errors_robust={n: float(v) for n, v in zip(model.names, robust)}, cost=cost, vaf=problem.vaf(theta),
+        std_errors_robust={n: float(v) for n, v in zip(model.names, robust)}, cost=cost, vaf=vaf,
         bic=problem.bic(cost, len(model.names)), n_samples=problem.nw, fs=problem.fs, window=problem.window,
         initial=problem.initial, converged=converged, n_evaluations=problem.n_evaluations, seconds=seconds,
         within_bounds=bool(np.all((theta >= model.lower) & (theta <= model.upper))))

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.stats import qmc
 
+from pilotsim.errors import PilotsimError
 from pilotsim.identify.problem import Problem
+from pilotsim.identify.sobol import scale, sobol_points
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
 N_REFINE = 8  # screened points given a local solve on the coarse problem
@@ -57,7 +58,7 @@ def _basis(problem: Problem, theta: np.ndarray, layout) -> np.ndarray:
         if ch.lead:
             spectra.append(b * s)
     stacked = np.stack(spectra, axis=-2)  # (P, q, m)
-    problem._count(theta.shape[0] * stacked.shape[-2])
+    problem.count_evaluations(theta.shape[0] * stacked.shape[-2])
     return np.swapaxes(problem._to_time(stacked), -1, -2)
 
 
@@ -79,8 +80,7 @@ def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[
     model = problem.model
     layout, nonlinear = _basis_layout(model)
     lo, hi = model.lower, model.upper
-    sobol = qmc.Sobol(len(nonlinear), scramble=True, seed=np.random.default_rng(seed))
-    pts = qmc.scale(sobol.random(n_points), lo[nonlinear], hi[nonlinear])
+    pts = scale(sobol_points(len(nonlinear), n_points, np.random.default_rng(seed)), lo[nonlinear], hi[nonlinear])
     thetas = np.tile(model.nominal, (n_points, 1))  # nominal values only fill the linear slots
     thetas[:, nonlinear] = pts
     found = []
@@ -106,9 +106,13 @@ def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
                          method="trf", x_scale="jac", ftol=1e-10, xtol=1e-9, gtol=1e-10, max_nfev=max_nfev)
 
 
-def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on several starts at once (one batched model evaluation per step), with
-    the steps projected onto the bounds; returns (thetas, costs). A search stage, not a final solve."""
+    the steps projected onto the bounds; returns (thetas, costs, failed). A search stage, not a
+    final solve. A start whose damped normal equations cannot be solved (a singular or non-finite
+    Jacobian) is taken out of the search: it keeps its last point, its cost is set to inf and
+    ``failed`` marks it; the other starts go on."""
     model = problem.model
     lo, hi = model.lower, model.upper
     theta = np.array(theta, float)
@@ -116,29 +120,53 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
     cost = np.mean(r * r, axis=-1)
     lam = np.full(theta.shape[0], 1e-3)
     eye = np.eye(theta.shape[1])
+    failed = ~np.isfinite(cost)
     for _ in range(iterations):
-        jac = problem.jacobian(theta)  # (P, N, p)
-        a = np.einsum("pni,pnj->pij", jac, jac)
-        g = np.einsum("pni,pn->pi", jac, r)
-        damp = a * eye * lam[:, None, None] + eye * 1e-12 * np.trace(a, axis1=1, axis2=2)[:, None, None]
-        try:
-            step = np.linalg.solve(a + damp, g[..., None])[..., 0]
-        except np.linalg.LinAlgError:
+        live = ~failed
+        if not live.any():
             break
-        trial = np.clip(theta + step, lo, hi)
+        jac = problem.jacobian(theta[live])  # (P, N, p)
+        a = np.einsum("pni,pnj->pij", jac, jac)
+        g = np.einsum("pni,pn->pi", jac, r[live])
+        damp = a * eye * lam[live, None, None] + eye * 1e-12 * np.trace(a, axis1=1, axis2=2)[:, None, None]
+        ok = np.isfinite(a).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+        step = np.zeros_like(g)
+        try:
+            step[ok] = np.linalg.solve(a[ok] + damp[ok], g[ok][..., None])[..., 0]
+        except np.linalg.LinAlgError:  # one singular system fails the batch: solve them one by one
+            for i in np.flatnonzero(ok):
+                try:
+                    step[i] = np.linalg.solve(a[i] + damp[i], g[i])
+                except np.linalg.LinAlgError:
+                    ok[i] = False
+        idx = np.flatnonzero(live)
+        failed[idx[~ok]] = True
+        idx = idx[ok]
+        if idx.size == 0:
+            break
+        trial = np.clip(theta[idx] + step[ok], lo, hi)
         r_new = problem.u - problem.predict(trial)
         c_new = np.mean(r_new * r_new, axis=-1)
-        better = c_new < cost
-        theta[better], r[better], cost[better] = trial[better], r_new[better], c_new[better]
-        lam = np.where(better, lam / 3, lam * 4)
-    return theta, cost
+        better = c_new < cost[idx]
+        b = idx[better]
+        theta[b], r[b], cost[b] = trial[better], r_new[better], c_new[better]
+        lam[idx] = np.where(better, lam[idx] / 3, lam[idx] * 4)
+    cost = np.where(failed, np.inf, cost)
+    return theta, cost, failed
 
 
 def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
-    """Best theta and whether its local solve converged."""
-    coarse = problem.decimated(DECIMATE)
+    """Best theta and whether its local solve converged.
+
+    The search runs on the problem decimated by the largest factor up to ``DECIMATE`` that the
+    record allows (``Problem.decimation_factor``; 1, the full-rate problem, for a record whose
+    length has no such factor, which is slower but not different in kind)."""
+    coarse = problem.decimated(problem.decimation_factor(DECIMATE))
     candidates = screen(coarse, seed)
     starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
-    thetas, costs = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV)
+    thetas, costs, failed = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV)
+    if failed.all():
+        raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
+                            "screened start (check the data for constant or non-finite signals)")
     res = refine(problem, thetas[int(np.argmin(costs))])
     return res.x, bool(res.status > 0)

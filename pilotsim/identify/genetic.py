@@ -6,7 +6,9 @@ GA choices (the paper does not give them; these are pilotsim's):
 
 - population 40, initialised uniformly inside the bounds;
 - fitness: the output-error cost (lower is better), the whole population evaluated in one
-  vectorized call per generation;
+  vectorized call per generation, on the record low-passed and decimated 4 times (``Problem.decimated``:
+  the same cost without its part above fs/8; the GA is a search, four times cheaper this way, and the
+  optimum is the Gauss-Newton solution of the full-rate problem);
 - selection: binary tournaments;
 - crossover: blend crossover BLX-0.5 on pairs, probability 0.9 (children drawn uniformly from the
   parents' interval widened by half its length on both sides, then clipped to the bounds);
@@ -17,7 +19,9 @@ GA choices (the paper does not give them; these are pilotsim's):
 
 Gauss-Newton: steps solve J d = r in the least-squares sense; the step is halved until the cost
 falls (at most 20 halvings); it stops when the relative cost change is below 1e-10 or after 50
-iterations. It is unconstrained, as in the paper; ``within_bounds`` in the result says whether the
+iterations. When no halving lowers the cost, the point counts as converged only if the
+linearised problem predicts a relative decrease below 1e-8 (a stationary point); otherwise the
+fit is reported as not converged. It is unconstrained, as in the paper; ``within_bounds`` in the result says whether the
 estimate stayed inside the bounds.
 """
 
@@ -32,6 +36,8 @@ GENERATIONS = 100
 RUNS = 10
 CROSSOVER = 0.9
 ELITE = 2
+HALVINGS = 20
+GA_DECIMATE = 4  # the GA's fitness at fs/4 (Nyquist 79 rad/s at 100 Hz, 4x the highest omega_nm allowed)
 BLX_ALPHA = 0.5
 
 
@@ -65,16 +71,27 @@ def genetic_run(problem: Problem, rng: np.random.Generator, population: int = PO
     return pop[best], float(cost[best])
 
 
-def gauss_newton(problem: Problem, theta: np.ndarray, max_iter: int = 50, rtol: float = 1e-10):
-    """Unconstrained Gauss-Newton with step halving; returns (theta, converged)."""
+STATIONARY = 1e-8  # relative cost decrease the linearised problem predicts, below which a point is stationary
+
+
+def gauss_newton(problem: Problem, theta: np.ndarray, max_iter: int = 50, rtol: float = 1e-10
+                 ) -> tuple[np.ndarray, bool, str]:
+    """Unconstrained Gauss-Newton with step halving; returns (theta, converged, what happened).
+
+    Converged: the relative cost change fell below ``rtol``, or no step halving lowered the cost
+    while the Gauss-Newton model itself predicts a relative decrease below ``STATIONARY`` (a
+    stationary point, where rounding decides). If the halvings fail while the model predicts a
+    real decrease (a poor direction, e.g. far from the optimum or a wrong Jacobian), it is not
+    converged and the message says so.
+    """
     theta = np.asarray(theta, float).copy()
     r = problem.residuals(theta)
     cost = float(r @ r)
-    for _ in range(max_iter):
+    for it in range(max_iter):
         jac = problem.jacobian(theta)
         step, *_ = np.linalg.lstsq(jac, r, rcond=None)
         lam = 1.0
-        for _ in range(20):
+        for _ in range(HALVINGS):
             trial = theta + lam * step
             r_new = problem.residuals(trial)
             c_new = float(r_new @ r_new)
@@ -82,18 +99,28 @@ def gauss_newton(problem: Problem, theta: np.ndarray, max_iter: int = 50, rtol: 
                 break
             lam /= 2
         else:
-            return theta, True  # no descent along the Gauss-Newton direction: a stationary point
+            jd = jac @ step
+            predicted = float(2 * r @ jd - jd @ jd) / cost if cost > 0 else 0.0
+            if predicted <= STATIONARY:
+                return theta, True, (f"stationary after {it} iterations: no step halving lowers the cost, "
+                                     f"predicted relative decrease {predicted:.1e}")
+            return theta, False, (f"stopped after {it} iterations: {HALVINGS} step halvings failed to lower "
+                                  f"the cost although a relative decrease of {predicted:.1e} was predicted")
         rel = (cost - c_new) / cost
         theta, r, cost = trial, r_new, c_new
         if rel < rtol:
-            return theta, True
-    return theta, False
+            return theta, True, f"relative cost change {rel:.1e} < {rtol:g} after {it + 1} iterations"
+    return theta, False, f"not converged in {max_iter} iterations"
 
 
 def fit_paper(problem: Problem, seed: int = 0, runs: int = RUNS) -> tuple[np.ndarray, bool]:
+    """The GA runs on the problem decimated by up to ``GA_DECIMATE`` (a search: it only has to find
+    the basin); Gauss-Newton then solves the full-rate problem, whose optimum and cost are reported."""
+    coarse = problem.decimated(problem.decimation_factor(GA_DECIMATE))
     best_theta, best_cost = None, np.inf
     for child in np.random.SeedSequence(seed).spawn(runs):
-        theta, cost = genetic_run(problem, np.random.default_rng(child))
+        theta, cost = genetic_run(coarse, np.random.default_rng(child))
         if cost < best_cost:
             best_theta, best_cost = theta, cost
-    return gauss_newton(problem, best_theta)
+    theta, converged, _ = gauss_newton(problem, best_theta)
+    return theta, converged

@@ -61,15 +61,27 @@ class Problem:
         """Time in the window as a fraction of its length, centred: -0.5 ... 0.5 (gain drift)."""
         return (np.arange(nw) - (nw - 1) / 2) / nw
 
+    def decimation_factor(self, q_max: int) -> int:
+        """The largest q <= q_max by which this problem can be decimated (1: it cannot)."""
+        for q in range(max(int(q_max), 1), 1, -1):
+            if not (self.nfft % q or self.start % q or self.n % q):
+                return q
+        return 1
+
     def decimated(self, q: int) -> "Problem":
         """The same problem on signals low-passed to fs/(2q) and sampled at fs/q (for global search).
 
         The bins above the new Nyquist frequency are dropped, so the coarse cost is the fine one
         without its high-frequency part; basins of attraction are the same where the model's
-        dynamics lie well below fs/(2q). Evaluations are counted on the parent problem.
+        dynamics lie well below fs/(2q). Evaluations are counted on the parent problem. q must
+        divide the FFT length, the record and its run-in (see ``decimation_factor``); otherwise
+        ValueError (no silent fall-back to the full-rate problem).
         """
-        if q == 1 or self.nfft % q or self.start % q or self.n % q:
+        if q == 1:
             return self
+        if q < 1 or self.nfft % q or self.start % q or self.n % q:
+            raise ValueError(f"cannot decimate by {q}: FFT length {self.nfft}, {self.n} samples and "
+                             f"{self.start} of run-in must all be multiples of it")
         c = object.__new__(Problem)
         c.__dict__.update(self.__dict__)
         c.nfft = self.nfft // q
@@ -86,9 +98,12 @@ class Problem:
         c.parent = self
         return c
 
-    def _count(self, k: int) -> None:
+    def count_evaluations(self, k: int) -> None:
+        """Add k model evaluations to the count reported in the fit (on the full-rate problem)."""
         target = self.parent if self.parent is not None else self
         target.n_evaluations += k
+
+    _count = count_evaluations  # the former private name
 
     @property
     def window(self) -> float:
@@ -102,7 +117,7 @@ class Problem:
         theta = np.asarray(theta, float)
         if theta.ndim == 2 and theta.shape[0] > _CHUNK:
             return np.concatenate([self.predict(theta[i:i + _CHUNK]) for i in range(0, theta.shape[0], _CHUNK)])
-        self._count(1 if theta.ndim == 1 else theta.shape[0])
+        self.count_evaluations(1 if theta.ndim == 1 else theta.shape[0])
         model = self.model
         resp = model.response(self.omega, theta)
         if model.is_linear:
@@ -133,7 +148,7 @@ class Problem:
         theta = np.asarray(theta, float)
         if not self.model.is_linear:
             return self._jacobian_fd(theta)
-        self._count(theta.size)
+        self.count_evaluations(theta.size)
         jac = self.model.jacobian(self.omega, theta)
         total = sum(jac[k] * self.spectra[k] for k in self.model.inputs)
         return np.swapaxes(self._to_time(total), -1, -2)
@@ -157,13 +172,15 @@ class Problem:
         r = self.residuals(theta)
         return 100.0 * (1.0 - float(np.var(r)) / self.u_var)
 
-    def standard_errors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def standard_errors(self, theta: np.ndarray, jac: np.ndarray | None = None,
+                        r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Cramer-Rao bound: cov = s^2 (J^T J)^{-1}, s^2 = RSS / (N - p); returns (std errors, cov).
 
         This is the inverse Fisher information of the output-error likelihood with white residuals.
+        ``jac`` and ``r``, if given, are this theta's Jacobian and residuals (saves recomputing them).
         """
-        jac = self.jacobian(theta)
-        r = self.residuals(theta)
+        jac = self.jacobian(theta) if jac is None else jac
+        r = self.residuals(theta) if r is None else r
         n, p = jac.shape
         s2 = float(r @ r) / max(n - p, 1)
         try:
@@ -173,13 +190,14 @@ class Problem:
         se = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
         return se, cov
 
-    def robust_standard_errors(self, theta: np.ndarray, max_lag: float = 2.0) -> np.ndarray:
+    def robust_standard_errors(self, theta: np.ndarray, max_lag: float = 2.0, jac: np.ndarray | None = None,
+                               r: np.ndarray | None = None) -> np.ndarray:
         """Standard errors that allow for coloured residuals: the sandwich
         (J^T J)^{-1} J^T S J (J^T J)^{-1}, S the residuals' autocovariance to ``max_lag`` seconds
         with a Bartlett taper (Newey-West). The Cramer-Rao bound assumes white residuals; the
         remnant is coloured, so the bound understates the spread of output-error estimates."""
-        jac = self.jacobian(theta)
-        r = self.residuals(theta)
+        jac = self.jacobian(theta) if jac is None else jac
+        r = self.residuals(theta) if r is None else r
         n, p = jac.shape
         lags = min(int(round(max_lag * self.fs)), n - 1)
         nfft = sfft.next_fast_len(n + lags + 1)
