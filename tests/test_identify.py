@@ -142,3 +142,87 @@ def test_ae4320_real_data(ae4320):
     for m in fits:
         assert 65 < fits[m].vaf < 90 and 65 < vals[m] < 90, (m, fits[m].vaf, vals[m])
         assert fits[m].initial == "periodic" and fits[m].within_bounds
+
+
+# -- search internals: what they report when things go wrong (issue 11) ---------------------------
+
+@pytest.mark.filterwarnings("ignore:The balance properties")
+@pytest.mark.parametrize("d", [1, 2, 4, 7])
+def test_sobol_points_are_scipys(d):
+    """The screening's own Sobol generator (no scipy.stats import) gives scipy's numbers exactly."""
+    qmc = pytest.importorskip("scipy.stats").qmc
+    from pilotsim.identify.sobol import sobol_points
+
+    for seed in (0, 7, 2**40 + 3):
+        for n in (1, 5, 64):
+            want = qmc.Sobol(d, scramble=True, rng=np.random.default_rng(seed)).random(n)
+            assert np.array_equal(sobol_points(d, n, np.random.default_rng(seed)), want), (seed, n)
+
+
+class _Wrapped:
+    """A problem whose Jacobian is altered; everything else is the real problem's."""
+
+    def __init__(self, problem, jacobian):
+        self._problem, self.jacobian = problem, jacobian
+
+    def __getattr__(self, name):
+        return getattr(self._problem, name)
+
+
+@pytest.fixture(scope="module")
+def pool_problem():
+    return Problem(simulate(RunConfig(seed=9)), get_model("pool2011"))
+
+
+def test_gauss_newton_is_not_converged_when_every_halving_fails(pool_problem):
+    m = pool_problem.model
+    start = m.nominal * np.array([1.1, 0.9, 1.1, 1.05, 0.95, 1.05, 1.1])
+    # a Jacobian of the wrong sign makes every Gauss-Newton step go uphill: no halving can help
+    uphill = _Wrapped(pool_problem, lambda th: -pool_problem.jacobian(th))
+    theta, ok, why = gauss_newton(uphill, start)
+    assert not ok and "halvings failed" in why
+    np.testing.assert_array_equal(theta, start)
+    # at a solved optimum the failed halvings are those of a stationary point: converged
+    opt = refine(pool_problem, start).x
+    _, ok, why = gauss_newton(pool_problem, opt)
+    assert ok, why
+
+
+def test_batch_levenberg_marquardt_goes_on_when_one_start_is_singular(pool_problem):
+    from pilotsim.identify.fast import batch_levenberg_marquardt
+
+    coarse = pool_problem.decimated(8)
+    m = coarse.model
+    good = m.nominal * np.array([1.2, 0.8, 1.2, 1.1, 0.9, 1.1, 1.2])
+    bad = good.copy()
+    bad[0] = 1.2345  # marker: this start's Jacobian is zero (a singular normal matrix)
+
+    def jacobian(th):
+        jac = coarse.jacobian(th)
+        jac[th[:, 0] == 1.2345] = 0.0
+        return jac
+
+    wrapped = _Wrapped(coarse, jacobian)
+    c0 = coarse.cost(np.array([bad, good]))
+    thetas, costs, failed = batch_levenberg_marquardt(wrapped, np.array([bad, good]), 6)
+    assert failed.tolist() == [True, False]
+    assert np.isinf(costs[0]) and costs[1] < c0[1]
+    np.testing.assert_array_equal(thetas[0], bad)
+    # the good start went on exactly as it does alone (rows are independent; rounding only)
+    alone, alone_cost, _ = batch_levenberg_marquardt(coarse, good[None], 6)
+    np.testing.assert_allclose(thetas[1], alone[0], rtol=1e-12)
+    assert costs[1] == pytest.approx(alone_cost[0], rel=1e-12)
+
+
+def test_decimation_is_explicit(pool_problem):
+    p = pool_problem
+    assert p.decimation_factor(8) == 8 and p.decimated(8).nfft == p.nfft // 8
+    with pytest.raises(ValueError, match="cannot decimate by 7"):
+        p.decimated(7)
+    # a window of 8191 samples leaves 809 samples of run-in (a prime): no factor divides it
+    odd = Problem(p.record, p.model, window=81.91)
+    assert odd.decimation_factor(8) == 1 and odd.decimated(1) is odd
+    with pytest.raises(ValueError, match="cannot decimate"):
+        odd.decimated(8)
+    fit = identify(p.record, p.model, window=81.91)  # the fast estimator then searches at full rate
+    assert fit.converged and fit.n_samples == 8191
