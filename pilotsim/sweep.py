@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+from contextlib import contextmanager, nullcontext
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -233,16 +234,63 @@ def connect_dask(address: str):
         raise PilotsimError(f"bad scheduler address {address!r}: {exc}") from None
 
 
+class ClusterLost(PilotsimError):
+    """The Dask scheduler went away (or tasks kept killing workers) in the middle of a sweep."""
+
+
+def _address(client) -> str:
+    try:
+        return str(client.scheduler.address)
+    except AttributeError:
+        return "?"
+
+
 def _run_dask(config, tasks, client, on_row):
+    """Tasks to the cluster, rows back as they finish. A worker that dies loses nothing: the
+    scheduler runs its tasks again elsewhere (each task is a pure function of its seed, so the
+    numbers do not depend on where it ran). Losing the scheduler ends the sweep with ClusterLost."""
+    from concurrent.futures import CancelledError
+
     from distributed import as_completed
+    from distributed.comm import CommClosedError
+    from distributed.scheduler import KilledWorker
 
     futures = client.map(run_task_limited, [config] * len(tasks), tasks, pure=False)
     try:
         for future in as_completed(futures):
             on_row(future.result())
+    except KilledWorker as exc:
+        client.cancel(futures)
+        raise ClusterLost(f"Dask workers kept dying while running {exc.task}; "
+                          "fix the workers (memory, crashes) and run the same command again to resume") from None
+    except (CancelledError, CommClosedError) as exc:
+        reason = getattr(exc, "reason", None) or type(exc).__name__
+        raise ClusterLost(f"lost the Dask scheduler at {_address(client)} ({reason})") from None
     except BaseException:
         client.cancel(futures)
         raise
+
+
+@contextmanager
+def _quiet_client():
+    """The Dask client logs tracebacks while it tries to reconnect to a lost scheduler (also when
+    it closes); the sweep says in one line what happened, so those are silenced meanwhile."""
+    import logging
+
+    try:
+        import distributed  # noqa: F401  (its import sets these loggers' levels: first import, then quieten)
+    except ImportError:
+        pass
+    quiet = [logging.getLogger(n) for n in ("distributed.client", "distributed.comm", "distributed.core",
+                                             "distributed.batched", "distributed.utils")]
+    levels = [lg.level for lg in quiet]
+    for lg in quiet:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(quiet, levels):
+            lg.setLevel(level)
 
 
 def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sqlite", workers: int | None = None,
@@ -254,8 +302,13 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
     if workers < 1:
         raise PilotsimError("--workers must be at least 1")
     own_client = None
-    if scheduler is not None and client is None:
-        own_client = client = connect_dask(scheduler)
+    with _quiet_client() if (scheduler is not None or client is not None) else nullcontext():
+        if scheduler is not None and client is None:
+            own_client = client = connect_dask(scheduler)
+        return _sweep_into_store(config, specs, store_path, workers, scheduler, client, own_client, new, progress)
+
+
+def _sweep_into_store(config, specs, store_path, workers, scheduler, client, own_client, new, progress):
     try:
         store = Store.for_sweep(store_path, config.model_dump(mode="json"), config.identity(), new=new)
         with store:
@@ -282,6 +335,10 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
                     _run_local(config, tasks, workers, on_row)
             except KeyboardInterrupt:
                 raise SweepInterrupted(count, total, store.path) from None
+            except ClusterLost as exc:
+                raise ClusterLost(f"{exc}: {count} of {total} identifications "
+                                  f"are committed in {store.path}; start a scheduler and workers and run "
+                                  "the same command again to resume") from None
             return SweepSummary(store.path, total, already, len(tasks))
     finally:
         if own_client is not None:
