@@ -11,7 +11,9 @@
 3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
    its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed); the
    lowest coarse point is then solved to convergence on the full problem, whose cost is the one
-   reported, by ``scipy.optimize.least_squares`` (trust-region reflective, bounded).
+   reported (``solve``: Levenberg-Marquardt with an active set for the bounds; ``refine``, scipy's
+   trust-region reflective solver, reaches the same optimum more slowly and is kept for callers
+   that want scipy's result object).
 """
 
 from __future__ import annotations
@@ -106,6 +108,55 @@ def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
                          method="trf", x_scale="jac", ftol=1e-10, xtol=1e-9, gtol=1e-10, max_nfev=max_nfev)
 
 
+def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float = 1e-10,
+          xtol: float = 1e-9) -> tuple[np.ndarray, bool]:
+    """The final local solve on the full problem: Levenberg-Marquardt with the analytic Jacobian,
+    bound constraints by an active set (a parameter at a bound whose gradient points outwards is
+    held there) and the step projected onto the bounds. Returns (theta, converged).
+
+    Converged: an accepted step lowered the cost by less than ``ftol`` relative or moved theta
+    by less than ``xtol`` relative (the tolerances of ``refine``), or no damping could lower the cost any more (a minimum to
+    rounding). About half the time of ``refine`` (scipy's trust-region reflective solver, whose
+    per-iteration overhead is larger than a Jacobian here) for the same optimum."""
+    model = problem.model
+    lo, hi = model.lower, model.upper
+    theta = np.clip(np.asarray(theta0, float), lo, hi)
+    r = problem.residuals(theta)
+    cost = float(r @ r)
+    p = theta.size
+    lam = 1e-5
+    fresh = False
+    for _ in range(max_iter):
+        if not fresh:
+            jac = problem.jacobian(theta)
+            a = jac.T @ jac
+            g = jac.T @ r  # descent direction of the cost is +g (r = u - u_hat)
+            fresh = True
+        free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
+        step = np.zeros(p)
+        af = a[np.ix_(free, free)]
+        d = np.diag(af)
+        try:
+            step[free] = np.linalg.solve(af + np.diag(lam * d + 1e-12 * d.sum()), g[free])
+        except np.linalg.LinAlgError:
+            return theta, False
+        trial = np.clip(theta + step, lo, hi)
+        r_new = problem.residuals(trial)
+        c_new = float(r_new @ r_new)
+        if c_new < cost:
+            rel = (cost - c_new) / cost
+            moved = np.abs(trial - theta) <= xtol * (np.abs(theta) + xtol)
+            theta, r, cost, fresh = trial, r_new, c_new, False
+            lam = max(lam / 3, 1e-12)
+            if rel < ftol or moved.all():
+                return theta, True
+        else:
+            lam *= 4
+            if lam > 1e8:  # no damped step lowers the cost: a minimum, to rounding
+                return theta, True
+    return theta, False
+
+
 def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on several starts at once (one batched model evaluation per step), with
@@ -178,5 +229,4 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     if failed.all():
         raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
                             "screened start (check the data for constant or non-finite signals)")
-    res = refine(problem, thetas[int(np.argmin(costs))])
-    return res.x, bool(res.status > 0)
+    return solve(problem, thetas[int(np.argmin(costs))])
