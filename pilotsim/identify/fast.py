@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from pilotsim.errors import PilotsimError
 from pilotsim.identify.problem import Problem
@@ -99,6 +98,9 @@ def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[
 
 
 def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
+    """scipy's trust-region reflective solver from theta0 (a scipy OptimizeResult)."""
+    from scipy.optimize import least_squares
+
     model = problem.model
     lo, hi = model.lower, model.upper
     # least_squares needs strictly feasible starts
