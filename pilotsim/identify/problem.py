@@ -112,6 +112,13 @@ class Problem:
     def _to_time(self, spectrum: np.ndarray) -> np.ndarray:
         return sfft.irfft(spectrum, self.nfft, axis=-1)[..., self.start:self.n]
 
+    def _combine(self, responses: dict[str, np.ndarray], inputs: list[str]) -> np.ndarray:
+        """sum_k H_k U_k without the temporaries of Python's sum() (this is a hot path)."""
+        total = responses[inputs[0]] * self.spectra[inputs[0]]
+        for k in inputs[1:]:
+            total += responses[k] * self.spectra[k]
+        return total
+
     def predict(self, theta: np.ndarray) -> np.ndarray:
         """u_hat over the window for theta of shape (p,) or (P, p)."""
         theta = np.asarray(theta, float)
@@ -121,7 +128,7 @@ class Problem:
         model = self.model
         resp = model.response(self.omega, theta)
         if model.is_linear:
-            return self._to_time(sum(resp[k] * self.spectra[k] for k in model.inputs))
+            return self._to_time(self._combine(resp, model.inputs))
         others = [k for k in model.inputs if k != "e"]
         u = self._to_time(sum(resp[k] * self.spectra[k] for k in others)) if others else 0.0
         if "e" in resp:
@@ -150,7 +157,7 @@ class Problem:
             return self._jacobian_fd(theta)
         self.count_evaluations(theta.size)
         jac = self.model.jacobian(self.omega, theta)
-        total = sum(jac[k] * self.spectra[k] for k in self.model.inputs)
+        total = self._combine(jac, self.model.inputs)
         return np.swapaxes(self._to_time(total), -1, -2)
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
