@@ -1,6 +1,6 @@
 """The paper's protocol (Pool et al. 2011, after Zaal et al. 2009): a genetic algorithm inside the
-model's bounds, 100 generations, run 10 times; the best of the 10 refined by unconstrained
-Gauss-Newton.
+model's bounds, 100 generations, run 10 times; the paper refines the best of the 10 by unconstrained
+Gauss-Newton, pilotsim refines each run's best and keeps the lowest (see ``fit_paper``).
 
 GA choices (the paper does not give them; these are pilotsim's):
 
@@ -17,7 +17,8 @@ GA choices (the paper does not give them; these are pilotsim's):
 - elitism: the best 2 individuals pass unchanged;
 - each of the 10 runs draws from its own stream, ``SeedSequence(seed).spawn(10)``.
 
-Gauss-Newton: steps solve J d = r in the least-squares sense; the step is halved until the cost
+Gauss-Newton, on the full-rate problem from the best point of every GA run (the lowest result is
+the estimate; the paper refines the best run only): steps solve J d = r in the least-squares sense; the step is halved until the cost
 falls (at most 20 halvings); it stops when the relative cost change is below 1e-10 or after 50
 iterations. When no halving lowers the cost, the point counts as converged only if the
 linearised problem predicts a relative decrease below 1e-8 (a stationary point); otherwise the
@@ -115,12 +116,16 @@ def gauss_newton(problem: Problem, theta: np.ndarray, max_iter: int = 50, rtol: 
 
 def fit_paper(problem: Problem, seed: int = 0, runs: int = RUNS) -> tuple[np.ndarray, bool]:
     """The GA runs on the problem decimated by up to ``GA_DECIMATE`` (a search: it only has to find
-    the basin); Gauss-Newton then solves the full-rate problem, whose optimum and cost are reported."""
+    the basin); Gauss-Newton then solves the full-rate problem from the best point of each of the
+    ``runs`` GA runs, and the lowest full-rate cost is the estimate. (The paper refines only the best
+    run's point; with the GA's cost decimated, its ranking of near-equal basins can differ from the
+    full-rate one, so every run's basin is solved: the result is never worse than refining one.)"""
     coarse = problem.decimated(problem.decimation_factor(GA_DECIMATE))
-    best_theta, best_cost = None, np.inf
+    best = None
     for child in np.random.SeedSequence(seed).spawn(runs):
-        theta, cost = genetic_run(coarse, np.random.default_rng(child))
-        if cost < best_cost:
-            best_theta, best_cost = theta, cost
-    theta, converged, _ = gauss_newton(problem, best_theta)
-    return theta, converged
+        theta, _ = genetic_run(coarse, np.random.default_rng(child))
+        theta, converged, _ = gauss_newton(problem, theta)
+        cost = float(problem.cost(theta))
+        if best is None or cost < best[0]:
+            best = (cost, theta, converged)
+    return best[1], best[2]
