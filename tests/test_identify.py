@@ -214,7 +214,7 @@ def test_batch_levenberg_marquardt_goes_on_when_one_start_is_singular(pool_probl
     assert costs[1] == pytest.approx(alone_cost[0], rel=1e-12)
 
 
-def test_decimation_is_explicit(pool_problem):
+def test_decimation_is_explicit(pool_problem, caplog):
     p = pool_problem
     assert p.decimation_factor(8) == 8 and p.decimated(8).nfft == p.nfft // 8
     with pytest.raises(ValueError, match="cannot decimate by 7"):
@@ -224,5 +224,7 @@ def test_decimation_is_explicit(pool_problem):
     assert odd.decimation_factor(8) == 1 and odd.decimated(1) is odd
     with pytest.raises(ValueError, match="cannot decimate"):
         odd.decimated(8)
-    fit = identify(p.record, p.model, window=81.91)  # the fast estimator then searches at full rate
+    with caplog.at_level("INFO", logger="pilotsim.identify.fast"):
+        fit = identify(p.record, p.model, window=81.91)  # the fast estimator then searches at full rate
     assert fit.converged and fit.n_samples == 8191
+    assert "allows decimation by 1 only" in caplog.text

@@ -18,11 +18,15 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from pilotsim.errors import PilotsimError
 from pilotsim.identify.problem import Problem
 from pilotsim.identify.sobol import scale, sobol_points
+
+_log = logging.getLogger(__name__)
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
 N_REFINE = 8  # screened points given a local solve on the coarse problem
@@ -224,10 +228,15 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     The search runs on the problem decimated by the largest factor up to ``DECIMATE`` that the
     record allows (``Problem.decimation_factor``; 1, the full-rate problem, for a record whose
     length has no such factor, which is slower but not different in kind)."""
-    coarse = problem.decimated(problem.decimation_factor(DECIMATE))
+    q = problem.decimation_factor(DECIMATE)
+    if q != DECIMATE:
+        _log.info("fast: the record allows decimation by %d only (not %d); the search runs at fs/%d", q, DECIMATE, q)
+    coarse = problem.decimated(q)
     candidates = screen(coarse, seed)
     starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
     thetas, costs, failed = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV)
+    if failed.any():
+        _log.info("fast: %d of %d starts dropped (singular or non-finite Jacobian)", int(failed.sum()), failed.size)
     if failed.all():
         raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
                             "screened start (check the data for constant or non-finite signals)")
