@@ -1,7 +1,7 @@
 """Sweeps on a real Dask cluster started with Dask's own command line (``dask scheduler`` and two
 ``dask worker`` processes on 127.0.0.1): losing a worker mid-sweep, losing the scheduler mid-sweep.
 
-Small (2 conditions x 6 realizations) so the whole file takes well under a minute; every process
+Small (2 conditions x 15 realizations) so the whole file takes well under a minute; every process
 started is killed in a ``finally`` (the CliCluster context), and every wait has a timeout."""
 
 import os
@@ -20,7 +20,7 @@ from pilotsim.sweep import SweepConfig, run_sweep
 pytest.importorskip("distributed")
 pytestmark = pytest.mark.skipif(dask_cli() is None, reason="the dask command line is not installed next to python")
 
-CONDITIONS, REALIZATIONS = ["MS", "R3.0"], 6
+CONDITIONS, REALIZATIONS = ["MS", "R3.0"], 15  # 30 tasks: ~1 s on a quiet 2-core machine, time to kill mid-sweep
 CONFIG = SweepConfig(conditions=CONDITIONS, realizations=REALIZATIONS)
 TOTAL = len(CONDITIONS) * REALIZATIONS
 
