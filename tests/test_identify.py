@@ -228,3 +228,16 @@ def test_decimation_is_explicit(pool_problem, caplog):
         fit = identify(p.record, p.model, window=81.91)  # the fast estimator then searches at full rate
     assert fit.converged and fit.n_samples == 8191
     assert "allows decimation by 1 only" in caplog.text
+
+
+def test_fft_lengths_are_scipys():
+    """identify's own next_fast_len / fft_length (no scipy import) give scipy's and models' lengths."""
+    import scipy.fft
+
+    from pilotsim.identify.problem import fft_length, next_fast_len
+    from pilotsim.models import fft_length as models_fft_length
+
+    for n in [*range(1, 2000), 8192, 9000, 9001, 16385, 123457]:
+        assert next_fast_len(n) == scipy.fft.next_fast_len(n), n
+        assert next_fast_len(n, real=True) == scipy.fft.next_fast_len(n, real=True), n
+        assert fft_length(n) == models_fft_length(n), n
