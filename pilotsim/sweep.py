@@ -17,6 +17,7 @@ import math
 import os
 import re
 import signal
+from contextlib import contextmanager, nullcontext
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -304,18 +305,54 @@ class SweepSummary:
 Progress = Callable[[int, int], None]
 
 
-def _ignore_sigint() -> None:
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+_limited_pid: int | None = None
+
+
+def limit_threads() -> None:
+    """One thread for every BLAS/OpenMP pool in this process (a sweep's parallelism is its workers:
+    each task is small, and a BLAS that starts a thread per core in every worker oversubscribes the
+    cores). Done in the worker itself, once per process, so the user's environment does not matter;
+    libraries loaded later get the environment variables."""
+    global _limited_pid
+    if _limited_pid == os.getpid():
+        return
+    for var in _THREAD_VARS:
+        os.environ[var] = "1"
+    import scipy.fft  # noqa: F401  the libraries a task uses, loaded before their pools are limited
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+    _limited_pid = os.getpid()
+
+
+def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    limit_threads()
+
+
+def run_task_limited(config: SweepConfig, task: Task) -> dict[str, Any]:
+    """``run_task`` with the process's thread pools limited to one thread (the Dask task)."""
+    limit_threads()
+    return run_task(config, task)
 
 
 def _run_local(config, tasks, workers, on_row):
     if workers <= 1:
-        for task in tasks:
-            on_row(run_task(config, task))
+        from threadpoolctl import threadpool_limits
+
+        import scipy.fft  # noqa: F401
+        import scipy.linalg  # noqa: F401
+
+        with threadpool_limits(limits=1):  # as in a worker process; restored afterwards
+            for task in tasks:
+                on_row(run_task(config, task))
         return
     in_flight = set()
     pending = iter(tasks)
-    with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
         try:
             while True:
                 while len(in_flight) < 4 * workers:
@@ -348,16 +385,63 @@ def connect_dask(address: str):
         raise PilotsimError(f"bad scheduler address {address!r}: {exc}") from None
 
 
-def _run_dask(config, tasks, client, on_row):
-    from distributed import as_completed
+class ClusterLost(PilotsimError):
+    """The Dask scheduler went away (or tasks kept killing workers) in the middle of a sweep."""
 
-    futures = client.map(run_task, [config] * len(tasks), tasks, pure=False)
+
+def _address(client) -> str:
+    try:
+        return str(client.scheduler.address)
+    except AttributeError:
+        return "?"
+
+
+def _run_dask(config, tasks, client, on_row):
+    """Tasks to the cluster, rows back as they finish. A worker that dies loses nothing: the
+    scheduler runs its tasks again elsewhere (each task is a pure function of its seed, so the
+    numbers do not depend on where it ran). Losing the scheduler ends the sweep with ClusterLost."""
+    from concurrent.futures import CancelledError
+
+    from distributed import as_completed
+    from distributed.comm import CommClosedError
+    from distributed.scheduler import KilledWorker
+
+    futures = client.map(run_task_limited, [config] * len(tasks), tasks, pure=False)
     try:
         for future in as_completed(futures):
             on_row(future.result())
+    except KilledWorker as exc:
+        client.cancel(futures)
+        raise ClusterLost(f"Dask workers kept dying while running {exc.task}; "
+                          "fix the workers (memory, crashes) and run the same command again to resume") from None
+    except (CancelledError, CommClosedError) as exc:
+        reason = getattr(exc, "reason", None) or type(exc).__name__
+        raise ClusterLost(f"lost the Dask scheduler at {_address(client)} ({reason})") from None
     except BaseException:
         client.cancel(futures)
         raise
+
+
+@contextmanager
+def _quiet_client():
+    """The Dask client logs tracebacks while it tries to reconnect to a lost scheduler (also when
+    it closes); the sweep says in one line what happened, so those are silenced meanwhile."""
+    import logging
+
+    try:
+        import distributed  # noqa: F401  (its import sets these loggers' levels: first import, then quieten)
+    except ImportError:
+        pass
+    quiet = [logging.getLogger(n) for n in ("distributed.client", "distributed.comm", "distributed.core",
+                                             "distributed.batched", "distributed.utils")]
+    levels = [lg.level for lg in quiet]
+    for lg in quiet:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(quiet, levels):
+            lg.setLevel(level)
 
 
 def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sqlite", workers: int | None = None,
@@ -371,8 +455,14 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
     if workers < 1:
         raise PilotsimError("--workers must be at least 1")
     own_client = None
-    if scheduler is not None and client is None:
-        own_client = client = connect_dask(scheduler)
+    with _quiet_client() if (scheduler is not None or client is not None) else nullcontext():
+        if scheduler is not None and client is None:
+            own_client = client = connect_dask(scheduler)
+        return _sweep_into_store(config, runs, conditions, store_path, workers, client, own_client, new,
+                                 progress)
+
+
+def _sweep_into_store(config, runs, conditions, store_path, workers, client, own_client, new, progress):
     try:
         store = Store.for_sweep(store_path, config.model_dump(), config.identity(), new=new,
                                 conditions=conditions)
@@ -400,6 +490,10 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
                     _run_local(config, tasks, workers, on_row)
             except KeyboardInterrupt:
                 raise SweepInterrupted(count, total, store.path) from None
+            except ClusterLost as exc:
+                raise ClusterLost(f"{exc}: {count} of {total} identifications "
+                                  f"are committed in {store.path}; start a scheduler and workers and run "
+                                  "the same command again to resume") from None
             return SweepSummary(store.path, total, already, len(tasks))
     finally:
         if own_client is not None:
