@@ -329,11 +329,14 @@ def _print_summary(summary: dict) -> None:
               help="Also evaluate every step's model, without refitting, on this run.")
 @click.option("--validate-group", metavar="NAME", help="Struct for the --validate file.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--display", type=click.Choice(["compensatory", "pursuit", "preview"]),
+              help="The experiment's display (overrides the file's metadata).")
+@click.option("--motion/--no-motion", default=None, help="Whether the simulator moved (overrides the file's metadata).")
 @click.option("--json", "as_json", is_flag=True, help="Print the diagnosis as one JSON object.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Write an HTML report here.")
 @_errors
 def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_element, stick_gain, validate,
-             validate_group, seed, as_json, out_dir) -> None:
+             validate_group, seed, display, motion, as_json, out_dir) -> None:
     """Find what a model misses in measured data, add it, and show the gap shrink."""
     from pilotsim.diagnose import diagnose as run
     from pilotsim.io import read_record
@@ -352,9 +355,11 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
             status.update(message)
 
         result = run(record, model, names, alpha, max_steps, window, seed, "auto", controlled_element, stick_gain,
-                     file=str(data), progress=progress)
+                     file=str(data), progress=progress, display=display, motion=motion)
+    for message in result.warnings:
+        click.echo(f"warning: {message}", err=True)
     if other is not None:
-        result.validate(other, file=str(validate))
+        result.validate_on(other, file=str(validate))
     if as_json:
         click.echo(json.dumps(result.to_json()))
     else:
@@ -372,7 +377,11 @@ def _print_diagnosis(d) -> None:
     from rich.table import Table
 
     console = Console()
-    for st in d.steps:
+    for e in d.excluded:
+        console.print(f"not a candidate: {e.effect} ({e.reason})")
+    if not d.experiment_known:
+        console.print("the experiment (display, motion) is not known: every effect is a candidate")
+    for st in d.to_json()["steps"]:
         title = f"{st['model']}: VAF {st['vaf']:.2f} %, cost {st['cost']:.4g}, BIC {st['bic']:.1f}"
         if not st["candidates"]:
             console.print(title)
@@ -382,16 +391,17 @@ def _print_diagnosis(d) -> None:
             title += (f"; family-wise p {fp:.3g} " + ("< alpha: something is missing" if fp < d.alpha
                                                      else ">= alpha: nothing significant"))
         table = Table(title=title, title_justify="left")
-        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted"):
+        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted", "LR p (bootstrap)"):
             table.add_column(col, justify="left" if col == "candidate" else "right")
         for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
             table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["probes"]), f"{c['p_value']:.3g}",
-                          f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if "vaf" in c else "-")
+                          f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if "vaf" in c else "-",
+                          f"{c['lr_p']:.3g}" if "lr_p" in c else "-")
         console.print(table)
     named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
     console.print(f"named: {named}; final model {d.final_model}")
     for v in d.validation or []:
-        console.print(f"validation on {v['file']}: {v['model']} VAF {v['vaf']:.2f} %")
+        console.print(f"validation on {v.file}: {v.model} VAF {v.vaf:.2f} %")
 
 
 def main() -> None:

@@ -76,6 +76,7 @@ class TargetFeedforward:
     name = "target_feedforward"
     description = "feedforward from ft through the inverse controlled element"
     needs = ("ft",)
+    requires = {"display": ("pursuit", "preview")}  # the pilot must see the target
 
     def parameters(self, context):
         return (Parameter("K_ff", 0.8, 0.0, 1.5, "-", "feedforward gain (1: the exact inverse)"),
@@ -110,6 +111,7 @@ class MotionFeedback:
     name = "motion_feedback"
     description = "vestibular feedback of attitude x (pool2011's motion channel)"
     needs = ("x",)
+    requires = {"motion": (True,)}  # the simulator must move
 
     def parameters(self, context):
         return (Parameter("K_pm", 4.0, 0.0, 10.0, "-", "motion gain"),
@@ -129,6 +131,7 @@ class MotionFeedback:
 
 
 class _VisualTerm:
+    requires: ClassVar[dict] = {}  # possible in any experiment
     param: ClassVar[Parameter]
     slot: ClassVar[str]
     probe_values: ClassVar[tuple[float, ...]]
@@ -187,6 +190,7 @@ class GainDrift:
     name = "gain_drift"
     description = "visual gain drifting linearly over the measurement window"
     needs = ()
+    requires = {}
 
     def parameters(self, context):
         return (Parameter("K_drift", 0.6, -0.9, 0.9, "-", "change of the visual gain over the window, fraction"),)
@@ -212,6 +216,7 @@ class ControlSaturation:
     name = "control_saturation"
     description = "control output clipped at a limit"
     needs = ()
+    requires = {}
 
     def parameters(self, context):
         peak = context.u_peak
@@ -252,3 +257,20 @@ def extend_model(model: PilotModel, names: list[str], context: EffectContext) ->
             raise PilotsimError(f"effect {n!r} cannot extend model {model.name!r}: {why}")
         model = eff.extend(model, context)
     return model
+
+
+def exclusion_reason(effect, experiment) -> str | None:
+    """Why the experiment rules ``effect`` out, or None where it allows it (or does not say).
+
+    ``effect.requires`` (optional; none means no requirement) maps a field of
+    :class:`pilotsim.records.Experiment` (``display``, ``motion``) to the values that make the effect
+    possible. An unknown field (None) rules nothing out."""
+    for key, allowed in (getattr(effect, "requires", None) or {}).items():
+        value = getattr(experiment, key, None)
+        if value is None or value in tuple(allowed):
+            continue
+        def show(v):
+            return str(v).lower() if isinstance(v, bool) else str(v)
+        return (f"needs {key} {' or '.join(show(a) for a in allowed)}; "
+                f"the experiment's {key} is {show(value)}")
+    return None

@@ -109,6 +109,11 @@ def read_mat(path: Path, group: str | None = None) -> DataRecord:
     metadata: dict[str, Any] = {"source": str(path)}
     if group:
         metadata["group"] = group
+    for key in ("display", "motion"):  # the experiment (pilotsim.records.Experiment), where stated
+        v = top.get(key)
+        if isinstance(v, np.ndarray) and v.size:
+            item = v.ravel()[0] if v.dtype.kind != "U" else "".join(v.ravel().tolist())
+            metadata[key] = item.item() if isinstance(item, np.generic) else item
     return _record(path, columns, metadata)
 
 

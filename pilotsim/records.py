@@ -6,7 +6,7 @@ Every record refuses unknown keys (``extra="forbid"``). Arrays are float64 numpy
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, model_validator
@@ -154,6 +154,11 @@ class RunConfig(BaseModel):
     duration: float = Field(90.0, gt=0.0, le=36000.0)
     measurement_window: float = Field(81.92, gt=0.0)
     fs: float = Field(100.0, gt=0.0, le=100000.0)
+    display: Literal["compensatory", "pursuit", "preview"] | None = Field(
+        None, description="written to the record's metadata; default: pursuit if the model has a "
+                          "feedforward channel on ft, else compensatory (the paper's)")
+    motion: bool | None = Field(None, description="written to the record's metadata; default: whether the "
+                                                  "model has a motion channel on x (the paper's runs do)")
 
     @model_validator(mode="after")
     def _check(self) -> "RunConfig":
@@ -200,3 +205,45 @@ class FitResult(BaseModel):
     n_evaluations: int
     seconds: float
     within_bounds: bool = True
+
+
+DISPLAYS = ("compensatory", "pursuit", "preview")
+
+
+class Experiment(BaseModel):
+    """What the pilot could perceive in the experiment: the display (``compensatory``: only the
+    error e; ``pursuit``: target and cursor; ``preview``: the target ahead as well) and whether the
+    simulator moved (``motion``). ``None``: not known. Read from the metadata keys ``display`` and
+    ``motion``; decides which effects ``diagnose`` may name (an effect's ``requires``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    display: Literal["compensatory", "pursuit", "preview"] | None = None
+    motion: bool | None = None
+
+    @property
+    def known(self) -> bool:
+        return self.display is not None or self.motion is not None
+
+    @classmethod
+    def from_metadata(cls, metadata: dict[str, Any], display: str | None = None,
+                      motion: bool | None = None) -> "Experiment":
+        """From a record's metadata, ``display`` and ``motion`` (when given) overriding it; a bad
+        value raises a one-line PilotsimError."""
+        from pilotsim.errors import PilotsimError
+
+        d = display if display is not None else metadata.get("display")
+        m = motion if motion is not None else metadata.get("motion")
+        if d is not None:
+            d = str(d).strip().lower()
+            if d not in DISPLAYS:
+                raise PilotsimError(f"display {d!r} is not one of {', '.join(DISPLAYS)}")
+        if m is not None and not isinstance(m, bool):
+            text = str(m).strip().lower()
+            if text in ("true", "1", "yes"):
+                m = True
+            elif text in ("false", "0", "no"):
+                m = False
+            else:
+                raise PilotsimError(f"motion {m!r} is not true or false")
+        return cls(display=d, motion=m)

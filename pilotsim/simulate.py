@@ -196,6 +196,8 @@ def simulate(config: RunConfig) -> DataRecord:
         "remnant_gain": res.remnant_gain,
         "remnant_time_constant": config.remnant_time_constant,
         "fs": config.fs,
+        "display": config.display or ("pursuit" if "ft" in model.inputs else "compensatory"),
+        "motion": config.motion if config.motion is not None else "x" in model.inputs,
         "generator": "pilotsim simulate",
     }
     if not config.effects:

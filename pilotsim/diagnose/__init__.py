@@ -17,20 +17,31 @@ false-alarm rate is that of the calibrated test alone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
+import time
+from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats
+from scipy.stats import qmc
 
 from pilotsim.diagnose import signature
 from pilotsim.diagnose.discrepancy import measure
-from pilotsim.effects import EffectContext, discover, get_effect
+from pilotsim.diagnose.result import Candidate, Diagnosis, Excluded, Skipped, Step
+from pilotsim.effects import EffectContext, discover, exclusion_reason, get_effect
 from pilotsim.errors import PilotsimError
-from pilotsim.identify.fast import fit_fast, refine
+from pilotsim.identify import result_for
+from pilotsim.identify.fast import batch_levenberg_marquardt, fit_fast, refine
 from pilotsim.identify.problem import Problem
 from pilotsim.models import PilotModel, get_model
 from pilotsim.plant import parse_controlled_element
-from pilotsim.records import DataRecord
+from pilotsim.records import DataRecord, Experiment, FitResult
+
+N_STARTS = 16  # scrambled Sobol starts of an added effect's parameters over their whole range
+N_LOCAL = 4  # best starts given a short batched local search
+MAX_NFEV = 200  # evaluations of the final local solve (twice, from where the first one stopped)
+LARGE_GAIN = 0.10  # a refit removing this share of the residual power triggers the bootstrap
+N_BOOT = 20  # bootstrap refits behind the fallback's likelihood-ratio p
+MAX_BOOT = 2  # candidates given the fallback per step (the largest gains)
 
 
 @dataclass
@@ -39,41 +50,9 @@ class Fit:
     problem: Problem
     theta: np.ndarray
     cost: float
-
-    def summary(self) -> dict[str, Any]:
-        p = self.problem
-        return {"model": self.model.name, "parameters": self.model.as_dict(self.theta), "cost": self.cost,
-                "vaf": p.vaf(self.theta), "bic": p.bic(self.cost, len(self.model.names))}
-
-
-@dataclass
-class Diagnosis:
-    file: str
-    base_model: str
-    final_model: str
-    named_effects: list[str]
-    steps: list[dict[str, Any]]
-    fits: list[Fit] = field(default_factory=list, repr=False)
-
-    validation: list[dict[str, Any]] | None = None
-    alpha: float = 0.01
-
-    def to_json(self) -> dict[str, Any]:
-        out = {"file": self.file, "base_model": self.base_model, "final_model": self.final_model,
-               "named_effects": self.named_effects, "alpha": self.alpha, "steps": self.steps}
-        if self.validation is not None:
-            out["validation"] = self.validation
-        return out
-
-    def validate(self, record: DataRecord, window: float | None = None, file: str = "") -> list[dict[str, Any]]:
-        """Each step's fitted model on another run, without refitting: does the extension carry over?"""
-        out = []
-        for f in self.fits:
-            problem = Problem(record, f.model, window, f.problem.initial if window is None else "auto")
-            out.append({"file": file, "model": f.model.name, "vaf": problem.vaf(f.theta),
-                        "cost": float(problem.cost(f.theta))})
-        self.validation = out
-        return out
+    converged: bool = True
+    result: FitResult | None = None
+    starts: int = 0
 
 
 def context_for(record: DataRecord, controlled_element: str | None, stick_gain: float | None,
@@ -84,49 +63,130 @@ def context_for(record: DataRecord, controlled_element: str | None, stick_gain: 
     return EffectContext(parse_controlled_element(str(expr)), gain, peak)
 
 
+def _finish(problem: Problem, theta: np.ndarray, converged: bool, t0: float, starts: int = 0) -> Fit:
+    res = result_for(problem, theta, "fast", converged, time.perf_counter() - t0)
+    return Fit(problem.model, problem, theta, res.cost, converged, res, starts)
+
+
 def fit(model: PilotModel, record: DataRecord, window, starts: list[np.ndarray], seed: int, initial: str) -> Fit:
     """Fit ``model``: the global fast search where it is linear, plus local solves from ``starts``."""
+    t0 = time.perf_counter()
     problem = Problem(record, model, window, initial)
-    best_theta, best_cost = None, math.inf
+    best_theta, best_cost, best_conv = None, math.inf, False
     if model.is_linear:
-        theta, _ = fit_fast(problem, seed)
-        best_theta, best_cost = theta, float(problem.cost(theta))
+        best_theta, best_conv = fit_fast(problem, seed)
+        best_cost = float(problem.cost(best_theta))
     for start in starts:
-        res = refine(problem, np.clip(start, model.lower, model.upper), max_nfev=60)
-        c = float(np.mean(res.fun**2))
+        theta, conv = _solve(problem, start)
+        c = float(problem.cost(theta))
         if c < best_cost:
-            best_theta, best_cost = res.x, c
-    return Fit(model, problem, best_theta, best_cost)
+            best_theta, best_cost, best_conv = theta, c, conv
+    return _finish(problem, best_theta, best_conv, t0, len(starts))
 
 
-def _starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext,
-            probe: dict[str, float] | None = None) -> list[np.ndarray]:
-    """Warm starts: the base fit with the effect neutral, at the test's best probe, and at a few
-    typical values."""
-    values = base.model.as_dict(base.theta)
-    neutral = effect.neutral(ctx)
-    out = []
-    trials = [neutral] + ([{**neutral, **probe}] if probe else [])
-    for p in effect.parameters(ctx):
-        for frac in (0.25, 0.75):
-            trials.append({**neutral, p.name: p.lower + frac * (p.upper - p.lower)})
-    for trial in trials:
-        th = extended.nominal.copy()
-        for k, v in {**values, **trial}.items():
-            th[extended.index[k]] = v
-        out.append(th)
-    return out
+def _solve(problem: Problem, start: np.ndarray) -> tuple[np.ndarray, bool]:
+    """A bounded local solve to convergence (a second run from where a first one ran out)."""
+    model = problem.model
+    res = refine(problem, np.clip(start, model.lower, model.upper), max_nfev=MAX_NFEV)
+    if res.status == 0:
+        res = refine(problem, res.x, max_nfev=MAX_NFEV)
+    return res.x, bool(res.status > 0)
 
 
-def refit_score(base: Fit, ext: Fit, k: int) -> dict[str, Any]:
+def effect_starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext, seed: int,
+                  n: int = N_STARTS) -> np.ndarray:
+    """Starts for a refit: the base fit's values, the added parameters at scrambled Sobol points
+    spread over their whole range (neither the simulation defaults nor the neutral values)."""
+    names = [p.name for p in effect.parameters(ctx)]
+    idx = [extended.index[k] for k in names]
+    lo, hi = extended.lower[idx], extended.upper[idx]
+    pts = qmc.scale(qmc.Sobol(len(idx), scramble=True, seed=np.random.default_rng(seed)).random(n), lo, hi)
+    th = extended.nominal.copy()
+    for k, v in base.model.as_dict(base.theta).items():
+        th[extended.index[k]] = v
+    out = np.tile(th, (n, 1))
+    out[:, idx] = pts
+    return np.clip(out, extended.lower, extended.upper)
+
+
+def refit(base: Fit, extended: PilotModel, effect, ctx: EffectContext, record: DataRecord, window, seed: int,
+          initial: str, global_search: bool = True) -> Fit:
+    """The extended model fitted with its added parameters searched over their whole range: Sobol
+    starts (:func:`effect_starts`) ranked by cost, the best few improved by a batched local search
+    on the decimated problem, the best of those solved to convergence; for an LTI extension the
+    global fast search too. The lowest cost wins; its convergence is reported."""
+    t0 = time.perf_counter()
+    problem = Problem(record, extended, window, initial)
+    starts = effect_starts(base, extended, effect, ctx, seed)
+    coarse = problem.decimated(8) if extended.is_linear else problem
+    costs = np.atleast_1d(coarse.cost(starts))
+    best = starts[np.argsort(costs)[:N_LOCAL]]
+    thetas, c2 = batch_levenberg_marquardt(coarse, best, 8)
+    theta, conv = _solve(problem, thetas[int(np.argmin(c2))])
+    cost = float(problem.cost(theta))
+    if global_search and extended.is_linear:
+        th_g, conv_g = fit_fast(problem, seed)
+        c_g = float(problem.cost(th_g))
+        if c_g < cost:
+            theta, conv, cost = th_g, conv_g, c_g
+    return _finish(problem, theta, conv, t0, len(starts))
+
+
+def refit_score(base: Fit, ext: Fit, k: int) -> dict:
     """How much better the extended model fits: the likelihood ratio and the BIC improvement."""
     n = base.problem.nw
     lr = max(n * math.log(base.cost / ext.cost), 0.0) if ext.cost > 0 else math.inf
     return {"lr": lr, "bic_gain": lr - k * math.log(n), "vaf": ext.problem.vaf(ext.theta), "cost": ext.cost,
-            "parameters": {p: v for p, v in ext.model.as_dict(ext.theta).items() if p not in base.model.names}}
+            "parameters": {p: v for p, v in ext.model.as_dict(ext.theta).items() if p not in base.model.names},
+            "converged": ext.converged, "starts": ext.starts, "refit": ext.result}
 
 
-def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str] | None) -> list[str]:
+def remnant_like(base: Fit, rng: np.random.Generator, draws: int) -> np.ndarray:
+    """Gaussian noise with the base fit's residual spectrum (smoothed periodogram): (draws, N)."""
+    p = base.problem
+    r = p.residuals(base.theta)
+    S = signature.residual_spectrum(r - r.mean(), p.fs, signature.forcing_bins(p)).S
+    w = np.fft.rfft(rng.standard_normal((draws, p.nw)), axis=-1)
+    return np.fft.irfft(w * np.sqrt(S), p.nw, axis=-1)
+
+
+def bootstrap_lr(base: Fit, extended: PilotModel, effect, ctx: EffectContext, lr_obs: float, seed: int,
+                 draws: int = N_BOOT) -> tuple[float, int]:
+    """The likelihood ratio's p under the fitted base model, by parametric bootstrap: ``draws``
+    records with u = the base fit's output plus noise of the residual's colour (the measured e, x
+    and ft kept), the base model and the extension refitted to each (the same search as the real
+    refit). The draws' LRs fix a scaled chi^2 (two moments), whose tail gives p (a plain rank p
+    could not go below 1/(draws + 1))."""
+    rng = np.random.default_rng(seed)
+    p = base.problem
+    rec = p.record
+    u_hat = p.predict(base.theta)
+    noise = remnant_like(base, rng, draws)
+    lrs = []
+    for b in range(draws):
+        u = rec.u.copy()
+        u[p.start:] = u_hat + noise[b]
+        rb = rec.model_copy(update={"u": u})
+        pb = Problem(rb, base.model, p.window, p.initial)
+        th, conv = _solve(pb, base.theta)
+        fb = Fit(base.model, pb, th, float(pb.cost(th)), conv)
+        eb = refit(fb, extended, effect, ctx, rb, p.window, seed + b, p.initial, global_search=False)
+        lrs.append(max(pb.nw * math.log(fb.cost / min(eb.cost, fb.cost)), 0.0))
+    lrs = np.array(lrs)
+    m, v = float(np.mean(lrs)), float(np.var(lrs, ddof=1))
+    if m <= 0 or v <= 0:
+        return (float(lr_obs <= 0)), draws
+    scale, dof = v / (2 * m), 2 * m * m / v
+    return float(stats.chi2.sf(lr_obs / scale, dof)), draws
+
+
+def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str] | None,
+                      experiment: Experiment | None = None, excluded: list[Excluded] | None = None,
+                      warnings: list[str] | None = None) -> list[str]:
+    """The effects to test on ``model``: ``requested`` (errors where one cannot apply; a warning
+    where the experiment rules it out) or every installed one the data, the model and the
+    experiment allow (those the experiment rules out go to ``excluded`` with the reason)."""
+    experiment = experiment or Experiment()
     names = requested if requested else sorted(discover()[0])
     out = []
     for name in names:
@@ -145,75 +205,143 @@ def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str
             if requested:
                 raise PilotsimError(f"effect {name!r} cannot extend model {model.name!r}: {why}")
             continue
+        reason = exclusion_reason(eff, experiment)
+        if reason:
+            if not requested:
+                if excluded is not None and all(e.effect != name for e in excluded):
+                    excluded.append(Excluded(effect=name, reason=reason))
+                continue
+            if warnings is not None:
+                msg = f"effect {name!r} is impossible in this experiment ({reason}); tested because it was asked for"
+                if msg not in warnings:
+                    warnings.append(msg)
         out.append(name)
     return out
+
+
+def _step(current: Fit, added: str | None) -> Step:
+    s = current.result
+    return Step(model=current.model.name, added_effect=added, parameters=s.estimates, cost=s.cost, vaf=s.vaf,
+                bic=s.bic, converged=s.converged, discrepancy=measure(current.problem, current.theta), fit=s)
 
 
 def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effects: list[str] | None = None,
              alpha: float = 0.01, max_steps: int = 3, window: float | None = None, seed: int = 0,
              initial: str = "auto", controlled_element: str | None = None, stick_gain: float | None = None,
-             file: str = "", progress=None) -> Diagnosis:
+             file: str = "", progress=None, display: str | None = None, motion: bool | None = None,
+             bootstrap: bool = True) -> Diagnosis:
     """Diagnose ``record`` from ``base_model`` (see the module text); ``progress(message)`` is told
-    what is being done."""
+    what is being done. ``display``/``motion`` override the record's metadata (the experiment)."""
     if not (0 < alpha < 1):
         raise PilotsimError(f"alpha must be between 0 and 1 (exclusive), got {alpha:g}")
     if max_steps < 0:
         raise PilotsimError("max_steps must be 0 or more")
+    experiment = Experiment.from_metadata(record.metadata, display, motion)
     model = get_model(base_model) if isinstance(base_model, str) else base_model
     for name in effects or []:
         get_effect(name)  # unknown names fail before any fitting
     current = fit(model, record, window, [], seed, initial)
     ctx = context_for(record, controlled_element, stick_gain, current.problem)
     named: list[str] = []
-    steps: list[dict[str, Any]] = []
+    excluded: list[Excluded] = []
+    skipped: list[Skipped] = []
+    warnings: list[str] = []
+    steps: list[Step] = []
     fits = [current]
+
+    def skip(name: str, exc: Exception) -> None:
+        text = f"{exc.__class__.__name__}: {exc}" if not isinstance(exc, PilotsimError) else str(exc)
+        if all(s.effect != name for s in skipped):
+            skipped.append(Skipped(effect=name, error=text))
+            warnings.append(f"effect {name!r} failed and was dropped from the candidates: {text}")
+
     for step in range(max_steps + 1):
-        entry = {**current.summary(), "added_effect": named[-1] if named else None,
-                 "discrepancy": measure(current.problem, current.theta), "candidates": []}
+        entry = _step(current, named[-1] if named else None)
         steps.append(entry)
         if step == max_steps:
             break
-        names = candidate_effects(current.model, record, effects if step == 0 else
-                                  [e for e in (effects or []) if e not in named] or None)
-        names = [n for n in names if n not in named]
-        if not names:
-            break
-        effs = {name: get_effect(name) for name in names}
-        exts = {name: effs[name].extend(current.model, ctx) for name in names}
+        if effects:
+            remaining = [e for e in effects if e not in named]
+            if not remaining:
+                break  # every effect asked for has been added
+        else:
+            remaining = None
+        names = candidate_effects(current.model, record, remaining, experiment, excluded, warnings)
+        names = [n for n in names if n not in named and n not in {s.effect for s in skipped}]
+        effs, exts, sigs = {}, {}, []
         clean = signature.noise_free(current, ctx)
-        entry["directions"] = ("the fitted model's remnant-free closed loop" if clean is not None else
-                               "the measured e and x (the fitted model's closed loop is unstable)")
-        sigs = []
         for i, name in enumerate(names):
-            sigs.append(signature.signatures(current, effs[name], exts[name], ctx, clean))
+            try:
+                eff = get_effect(name)
+                ext = eff.extend(current.model, ctx)
+                sig = signature.signatures(current, eff, ext, ctx, clean)
+                len(eff.parameters(ctx))
+            except Exception as exc:  # a failing (plugin) effect is dropped, not fatal
+                skip(name, exc)
+                continue
+            effs[name], exts[name] = eff, ext
+            sigs.append(sig)
             if progress:
                 progress(f"step {step + 1}: signatures of candidate {i + 1} of {len(names)} ({name})")
-        tests = signature.score_tests(current, sigs, seed=seed + step, record=clean)
-        for t in tests:
-            t["df"] = len(effs[t["effect"]].parameters(ctx))
-        entry["candidates"] = tests
-        entry["family_p"] = min((t["p_adjusted"] for t in tests), default=1.0)
-        if entry["family_p"] >= alpha:
+        if not sigs:
             break
-        # The calibrated test says the model misses something. Which effect explains it best is
-        # a question for the refits: every candidate is refitted within its bounds and the largest
-        # BIC improvement LR - k log N is named (a score at a badly wrong base fit can point at a
-        # proxy: a hidden lead shows most clearly as motion feedback, while the refits tell them apart).
-        usable = []
+        entry.directions = ("the fitted model's remnant-free closed loop" if clean is not None else
+                            "the measured e and x (the fitted model's closed loop is unstable)")
+        tests = [Candidate(**t, df=len(effs[t["effect"]].parameters(ctx)))
+                 for t in signature.score_tests(current, sigs, seed=seed + step, record=clean)]
+        entry.candidates = tests
+        entry.family_p = min((t.p_adjusted for t in tests), default=1.0)
+        significant = entry.family_p < alpha
+        if not significant and not bootstrap:
+            break
+        # Refits: every candidate within its bounds. Where the calibrated score test says the model
+        # misses something, the largest BIC improvement LR - k log N among converged refits is named
+        # (a score at a badly wrong base fit can point at a proxy; the refits tell them apart).
+        # Where it does not, a refit removing a large share of the residual power is checked by
+        # its likelihood ratio's parametric-bootstrap p (a badly wrong base model costs the score
+        # test its power exactly where the missing effect is largest).
+        refits = {}
         for i, t in enumerate(tests):
-            name, eff = t["effect"], effs[t["effect"]]
             if progress:
-                progress(f"step {step + 1}: something is missing (p {entry['family_p']:.2g}); "
-                         f"refitting candidate {i + 1} of {len(tests)} ({name})")
-            ext = fit(exts[name], record, window, _starts(current, exts[name], eff, ctx, t.get("best_probe")),
-                      seed, initial)
-            t.update(refit_score(current, ext, t["df"]))
-            if t["bic_gain"] > 0:
-                usable.append((t, name, ext))
-        if not usable:
+                progress(f"step {step + 1}: family p {entry.family_p:.2g}; refitting candidate {i + 1} of "
+                         f"{len(tests)} ({t.effect})")
+            try:
+                ext = refit(current, exts[t.effect], effs[t.effect], ctx, record, window, seed, initial)
+            except Exception as exc:
+                skip(t.effect, exc)
+                t.note = "the refit failed"
+                continue
+            for k, v in refit_score(current, ext, t.df).items():
+                setattr(t, k, v)
+            refits[t.effect] = ext
+            if not ext.converged:
+                t.note = "the refit did not converge: it cannot name the effect"
+            elif ext.cost > current.cost * (1 + 1e-9):
+                t.note = "the refit ended above the model it extends: it cannot name the effect"
+        ok = [t for t in tests if t.effect in refits and t.converged and t.bic_gain > 0
+              and refits[t.effect].cost <= current.cost]
+        how = "score test"
+        if not significant:
+            how = "bootstrap likelihood ratio"
+            large = sorted((t for t in ok if t.cost <= (1 - LARGE_GAIN) * current.cost),
+                           key=lambda t: -t.bic_gain)[:MAX_BOOT]
+            for j, t in enumerate(large):
+                if progress:
+                    progress(f"step {step + 1}: bootstrap of the likelihood ratio of {t.effect} "
+                             f"({j + 1} of {len(large)})")
+                t.lr_p, t.lr_draws = bootstrap_lr(current, exts[t.effect], effs[t.effect], ctx, t.lr,
+                                                  seed + 1000 * (step + 1))
+            # Bonferroni over the candidates bootstrapped
+            ok = [t for t in large if t.lr_p * len(large) < alpha]
+        if not ok:
             break
-        sc, name, ext = max(usable, key=lambda item: item[0]["bic_gain"])
-        named.append(name)
-        current = ext
-        fits.append(ext)
-    return Diagnosis(file, model.name, current.model.name, named, steps, fits, alpha=alpha)
+        best = max(ok, key=lambda t: t.bic_gain)
+        best.named_by = how
+        named.append(best.effect)
+        current = refits[best.effect]
+        fits.append(current)
+    d = Diagnosis(file=file, base_model=model.name, final_model=current.model.name, named_effects=named,
+                  alpha=alpha, experiment=experiment, experiment_known=experiment.known, excluded=excluded,
+                  skipped=skipped, warnings=warnings, steps=steps)
+    d._fits = fits
+    return d

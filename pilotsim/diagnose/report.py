@@ -61,7 +61,7 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
     ax.set_title("Residual spectra before and after, forcing frequencies marked", fontsize=9)
     figs["spectra"] = ("Residual spectra before and after", png(fig))
 
-    steps = [st for st in diagnosis.steps if st["candidates"]]
+    steps = [st for st in diagnosis.to_json()["steps"] if st["candidates"]]
     if steps:
         fig, axes = plt.subplots(2, len(steps), figsize=(4.2 * len(steps), 5.4), squeeze=False)
         for j, st in enumerate(steps):
@@ -102,22 +102,22 @@ def write_diagnosis_report(diagnosis, out_dir) -> Path:
     figs = _figures(diagnosis)
     data = diagnosis.to_json()
     rows = []
-    for st in diagnosis.steps:
+    for st in data["steps"]:
         d = st["discrepancy"]
         ft = d["frequency"]["target"]
         fd = d["frequency"]["disturbance"]
         corr = ", ".join(f"{k}: {v['max_abs']:.3f}{' (!)' if v['exceeds'] else ''}" for k, v in d["correlation"].items())
-        rows.append(f"<tr><td>{html.escape(st['model'])}</td><td>{st['added_effect'] or '-'}</td>"
+        rows.append(f"<tr><td>{html.escape(st['model'])}</td><td>{st.get('added_effect') or '-'}</td>"
                     f"<td>{st['vaf']:.2f}</td><td>{st['cost']:.4g}</td><td>{st['bic']:.1f}</td>"
                     f"<td>{_num(ft['ratio'])} (p {_num(ft['p_value'])})</td><td>{_num(fd['ratio'])} (p {_num(fd['p_value'])})</td>"
                     f"<td>{html.escape(corr)}</td><td>{_num(d['time']['change'])}</td>"
                     f"<td>{_num(d['amplitude']['share_at_peak'])}</td></tr>")
     cand_rows = []
-    for st in diagnosis.steps:
+    for st in data["steps"]:
         for c in st["candidates"]:
-            refit = (f"<td>{c['lr']:.1f}</td><td>{c['bic_gain']:.1f}</td><td>{c['vaf']:.2f}</td>"
+            refit = (f"<td>{c['lr']:.1f}</td><td>{_num(c.get('lr_p'))}</td><td>{c['bic_gain']:.1f}</td><td>{c['vaf']:.2f}</td>"
                      f"<td>{html.escape(', '.join(f'{k} {v:.3g}' for k, v in c['parameters'].items()))}</td>"
-                     if "lr" in c else "<td colspan=4>not significant: not refitted</td>")
+                     if "lr" in c else "<td colspan=5>not refitted</td>")
             cand_rows.append(f"<tr><td>{html.escape(st['model'])}</td><td>{c['effect']}</td><td>{c['statistic']:.2f}</td>"
                              f"<td>{c['probes']}</td><td>{c['p_value']:.3g}</td><td>{c['p_adjusted']:.3g}</td>"
                              f"{refit}</tr>")
@@ -141,7 +141,7 @@ estimated spectrum (so coloured remnant is allowed for); p from the joint Gaussi
 probes, corrected for all candidates by the min-p method. When the smallest corrected p is below
 alpha ({diagnosis.alpha:g}), the model misses something: every candidate is refitted within its
 bounds, and the largest positive BIC gain is named.</p>
-<table><tr><th>model</th><th>effect</th><th>statistic</th><th>probes</th><th>p</th><th>p corrected</th><th>LR of refit</th>
+<table><tr><th>model</th><th>effect</th><th>statistic</th><th>probes</th><th>p</th><th>p corrected</th><th>LR of refit</th><th>bootstrap p of LR</th>
 <th>BIC gain</th><th>VAF % with it</th><th>fitted effect parameters</th></tr>{''.join(cand_rows)}</table>
 {imgs}
 <h2>JSON</h2><pre style="font-size:0.75em">{html.escape(json.dumps(data, indent=1))}</pre></body></html>"""
