@@ -395,8 +395,8 @@ def _print_diagnosis(d) -> None:
             table.add_column(col, justify="left" if col == "candidate" else "right")
         for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
             table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["probes"]), f"{c['p_value']:.3g}",
-                          f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if "vaf" in c else "-",
-                          f"{c['lr_p']:.3g}" if "lr_p" in c else "-")
+                          f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if c.get("vaf") is not None else "-",
+                          f"{c['lr_p']:.3g}" if c.get("lr_p") is not None else "-")
         console.print(table)
     named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
     console.print(f"named: {named}; final model {d.final_model}")

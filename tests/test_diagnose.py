@@ -83,16 +83,16 @@ def test_saturation_and_drift_are_simulated():
 ])
 def test_a_hidden_effect_is_named_first(name, cfg, base):
     d = diagnose(simulate(cfg), base, max_steps=1)
-    assert d.named_effects[:1] == [name], d.steps[0]["candidates"]
+    assert d.named_effects[:1] == [name], d.steps[0].candidates
     before, after = d.steps[0], d.steps[-1]
-    assert after["cost"] < before["cost"] and after["bic"] < before["bic"]
+    assert after.cost < before.cost and after.bic < before.bic
 
 
 def test_clean_data_name_nothing():
-    d = diagnose(simulate(RunConfig(seed=14, target=R3)), "pool2011")
+    d = diagnose(simulate(RunConfig(seed=14, target=R3, display="pursuit")), "pool2011")
     assert d.named_effects == [] and d.final_model == "pool2011"
-    assert {c["effect"] for c in d.steps[0]["candidates"]} == {"target_feedforward", "visual_lag", "gain_drift",
-                                                               "control_saturation"}
+    assert {c.effect for c in d.steps[0].candidates} == {"target_feedforward", "visual_lag", "gain_drift",
+                                                         "control_saturation"}
 
 
 def test_bad_input():
@@ -160,4 +160,4 @@ def test_cphs2017_feedforward_is_found():
     path = shared_data("cphs2017/dp_20170901-100550_su17v3_fo_r-sos+E_d-sos+O_s49_p0a6_+1.csv")
     d = diagnose(read_record(path), "visual-lead", max_steps=1)
     assert d.named_effects == ["target_feedforward"]
-    assert d.steps[1]["vaf"] > d.steps[0]["vaf"] + 10  # measured 59.0 -> 80.2 %
+    assert d.steps[1].vaf > d.steps[0].vaf + 10  # measured 59.0 -> 80.2 %

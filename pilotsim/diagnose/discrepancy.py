@@ -33,7 +33,8 @@ def sinusoid_bins(x: np.ndarray) -> np.ndarray:
 
 
 def line_power(r: np.ndarray, bins: np.ndarray, exclude: np.ndarray) -> dict:
-    """Mean ratio of residual power on the lines to the neighbouring floor, and its p-value.
+    """Ratio of the residual power on the lines to their neighbouring floors (sum over sum: about 1
+    when nothing is missing, whatever the number of lines), and its p-value.
 
     Under no discrepancy each line's power over its floor is about F(2, 4 NEIGHBOURS)-distributed;
     the ratio of the sums is F(2 L, 4 NEIGHBOURS L) for L lines."""
@@ -55,7 +56,7 @@ def line_power(r: np.ndarray, bins: np.ndarray, exclude: np.ndarray) -> dict:
     ratio = float(on / floor)
     L = bins.size
     p = float(stats.f.sf(ratio, 2 * L, 2 * max(nf, 1)))
-    return {"lines": int(L), "ratio": ratio / L, "p_value": p}
+    return {"lines": int(L), "ratio": ratio, "p_value": p}
 
 
 def _acf(x: np.ndarray, lags: int) -> np.ndarray:

@@ -78,7 +78,7 @@ def _figures(diagnosis) -> dict[str, tuple[str, bytes]]:
             ax.tick_params(labelsize=7)
             ax.legend(fontsize=6)
             ax = axes[1, j]
-            if all("bic_gain" in c for c in cands):
+            if all(c.get("bic_gain") is not None for c in cands):
                 ax.barh(names, [max(c["bic_gain"], 0.0) for c in cands], color=colors)
                 ax.set_xlabel("BIC gain of the refit (red: named)", fontsize=7)
                 ax.set_title("which effect explains it best?", fontsize=8)
@@ -117,7 +117,7 @@ def write_diagnosis_report(diagnosis, out_dir) -> Path:
         for c in st["candidates"]:
             refit = (f"<td>{c['lr']:.1f}</td><td>{_num(c.get('lr_p'))}</td><td>{c['bic_gain']:.1f}</td><td>{c['vaf']:.2f}</td>"
                      f"<td>{html.escape(', '.join(f'{k} {v:.3g}' for k, v in c['parameters'].items()))}</td>"
-                     if "lr" in c else "<td colspan=5>not refitted</td>")
+                     if c.get("lr") is not None else "<td colspan=5>not refitted</td>")
             cand_rows.append(f"<tr><td>{html.escape(st['model'])}</td><td>{c['effect']}</td><td>{c['statistic']:.2f}</td>"
                              f"<td>{c['probes']}</td><td>{c['p_value']:.3g}</td><td>{c['p_adjusted']:.3g}</td>"
                              f"{refit}</tr>")

@@ -106,7 +106,7 @@ class Diagnosis(BaseModel):
         return self._fits
 
     def to_json(self) -> dict[str, Any]:
-        return self.model_dump(mode="json", exclude_none=True)
+        return self.model_dump(mode="json")
 
     def validate_on(self, record, window: float | None = None, file: str = "") -> list[Validation]:
         """Each step's fitted model on another run, without refitting: does the extension carry over?"""
