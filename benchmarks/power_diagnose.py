@@ -18,17 +18,17 @@ from pilotsim.diagnose import diagnose
 from pilotsim.records import RunConfig
 from pilotsim.simulate import simulate
 
-from validate_diagnose import MS, R3, SCENARIOS, LAG_PLANT
+from validate_diagnose import EXPERIMENT, LAG_PLANT, MS, R3, SCENARIOS
 
 
 def config(effect: str, key: str, value: float, seed: int, target) -> RunConfig:
     if effect == "motion_feedback":
-        return RunConfig(seed=seed, target=target, params={key: value})
+        return RunConfig(seed=seed, target=target, params={key: value}, **EXPERIMENT)
     if effect == "visual_lead":
-        return RunConfig(seed=seed, target=target, model="visual-lead", params={key: value})
+        return RunConfig(seed=seed, target=target, model="visual-lead", params={key: value}, **EXPERIMENT)
     if effect == "visual_lag":
-        return RunConfig(seed=seed, target=target, **LAG_PLANT, params={"K_pv": 2.0, "T_L": 0.4, "tau_v": 0.3, key: value})
-    return RunConfig(seed=seed, target=target, effects=[effect], params={key: value})
+        return RunConfig(seed=seed, target=target, **LAG_PLANT, params={"K_pv": 2.0, "T_L": 0.4, "tau_v": 0.3, key: value}, **EXPERIMENT)
+    return RunConfig(seed=seed, target=target, effects=[effect], params={key: value}, **EXPERIMENT)
 
 
 def case(effect: str, key: str, value: float, seed: int):

@@ -1,14 +1,17 @@
 """How often ``diagnose`` names a hidden effect first, and how often it names nothing on clean data.
 
-For each built-in effect, 20 seeds of data in which the effect is hidden (simulated with it), each
-seed taking the next of several parameter values and target signals (multisine and 3 deg/s ramps),
-diagnosed from a base model without that effect. Clean data (nothing hidden) over 40 seeds. The
-gain drift is tested at 80 and 90 % change over the window, the range where it is detectable with
-the default remnant; benchmarks/power_diagnose.py measures the rate below it (15 % at 40 %, 85 %
-at 60 %, 90 % at 70 %).
-Targets (issue 5): the effect named first in >= 95 % of cases; nothing named in >= 95 % of clean cases.
+For each built-in effect, 20 seeds of data in which the effect is hidden (simulated with it), with
+*all* of the effect's parameters drawn at random (per seed) within physically meaningful ranges at
+the documented detectable size, the target alternating between the multisine and 3 deg/s ramps,
+diagnosed from a base model without that effect. Clean data (nothing hidden) over 40 seeds, half
+pool2011, half visual-lead. Every record says display pursuit and motion true, so no candidate is
+ruled out by the experiment (the hardest case: all compete). The gain drift is drawn from 80-90 %
+change over the window, the range where it is detectable with the default remnant;
+benchmarks/power_diagnose.py measures the rate below it.
+Targets (issue 11): each effect named first in >= 90 % of cases; nothing named in >= 95 % of clean
+cases at alpha 0.01.
 
-Run: python benchmarks/validate_diagnose.py [--seeds 20] [--workers 2] [--effects a,b]
+Run: python benchmarks/validate_diagnose.py [--seeds 20] [--clean-seeds 40] [--workers 2] [--effects a,b]
 """
 
 from __future__ import annotations
@@ -27,36 +30,44 @@ from pilotsim.simulate import simulate
 MS = ForcingSpec(name="multisine")
 R3 = ForcingSpec(name="ramp", params={"rate": 3.0})
 LAG_PLANT = dict(model="visual-leadlag", controlled_element="1/s")
+EXPERIMENT = dict(display="pursuit", motion=True)  # nothing ruled out
 
-
-def _saturation(share):
-    def make(seed, target):
-        peak = float(np.max(np.abs(simulate(RunConfig(seed=seed, target=target)).u[-8192:])))
-        return RunConfig(seed=seed, target=target, effects=["control_saturation"], params={"u_max": share * peak})
-    return make
-
-
-# effect -> (base model, list of (label, make(seed, target) -> RunConfig))
-SCENARIOS = {
-    "target_feedforward": ("pool2011", [
-        (f"K_ff={k}", lambda s, t, k=k: RunConfig(seed=s, target=t, effects=["target_feedforward"], params={"K_ff": k}))
-        for k in (0.5, 0.8)]),
-    "motion_feedback": ("visual-lead", [
-        (f"K_pm={k}", lambda s, t, k=k: RunConfig(seed=s, target=t, params={"K_pm": k})) for k in (2.0, 4.0)]),
-    "visual_lead": ("visual-gain", [
-        (f"T_L={v}", lambda s, t, v=v: RunConfig(seed=s, target=t, model="visual-lead", params={"T_L": v}))
-        for v in (0.6, 1.0)]),
-    "visual_lag": ("visual-lead", [
-        (f"T_I={v}", lambda s, t, v=v: RunConfig(seed=s, target=t, **LAG_PLANT,
-                                                 params={"K_pv": 2.0, "T_L": 0.4, "T_I": v, "tau_v": 0.3}))
-        for v in (1.0, 2.0)]),
-    "gain_drift": ("pool2011", [
-        (f"K_drift={v}", lambda s, t, v=v: RunConfig(seed=s, target=t, effects=["gain_drift"], params={"K_drift": v}))
-        for v in (0.8, 0.9)]),  # below 0.8 it is not reliably detectable: benchmarks/power_diagnose.py
-    "control_saturation": ("pool2011", [("u_max=0.4 peak", _saturation(0.4)), ("u_max=0.5 peak", _saturation(0.5))]),
+# effect -> (base model, ranges of the hidden parameters, make(seed, target, drawn) -> RunConfig)
+RANGES = {
+    "target_feedforward": {"K_ff": (0.5, 1.0), "omega_ff": (3.0, 20.0), "tau_ff": (0.0, 0.4)},
+    "motion_feedback": {"K_pm": (2.0, 5.0), "tau_m": (0.1, 0.4)},
+    "visual_lead": {"T_L": (0.5, 1.2), "tau_v": (0.2, 0.35)},
+    "visual_lag": {"T_I": (1.0, 3.0), "T_L": (0.2, 0.6), "tau_v": (0.2, 0.35)},
+    "gain_drift": {"K_drift": (0.8, 0.9)},  # below 0.8 it is not reliably detectable: power_diagnose.py
+    "control_saturation": {"share": (0.4, 0.5)},  # u_max as a share of the peak |u| without the limit
 }
-CLEAN = [("pool2011", lambda s, t: RunConfig(seed=s, target=t)),
-         ("visual-lead", lambda s, t: RunConfig(seed=s, target=t, model="visual-lead"))]
+
+
+def _saturation(seed, target, p):
+    peak = float(np.max(np.abs(simulate(RunConfig(seed=seed, target=target)).u[-8192:])))
+    return RunConfig(seed=seed, target=target, effects=["control_saturation"], params={"u_max": p["share"] * peak},
+                     **EXPERIMENT)
+
+
+SCENARIOS = {
+    "target_feedforward": ("pool2011", lambda s, t, p: RunConfig(seed=s, target=t, effects=["target_feedforward"],
+                                                                 params=p, **EXPERIMENT)),
+    "motion_feedback": ("visual-lead", lambda s, t, p: RunConfig(seed=s, target=t, params=p, **EXPERIMENT)),
+    "visual_lead": ("visual-gain", lambda s, t, p: RunConfig(seed=s, target=t, model="visual-lead", params=p,
+                                                             **EXPERIMENT)),
+    "visual_lag": ("visual-lead", lambda s, t, p: RunConfig(seed=s, target=t, **LAG_PLANT,
+                                                            params={"K_pv": 2.0, **p}, **EXPERIMENT)),
+    "gain_drift": ("pool2011", lambda s, t, p: RunConfig(seed=s, target=t, effects=["gain_drift"], params=p,
+                                                         **EXPERIMENT)),
+    "control_saturation": ("pool2011", _saturation),
+}
+CLEAN = [("pool2011", lambda s, t: RunConfig(seed=s, target=t, **EXPERIMENT)),
+         ("visual-lead", lambda s, t: RunConfig(seed=s, target=t, model="visual-lead", **EXPERIMENT))]
+
+
+def draw(name: str, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng([7, seed, sum(map(ord, name))])
+    return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES[name].items()}
 
 
 def case(kind: str, name: str, seed: int):
@@ -64,13 +75,17 @@ def case(kind: str, name: str, seed: int):
     if kind == "clean":
         base, make = CLEAN[(seed // 2) % len(CLEAN)]
         label = f"{base} data"
+        rec = simulate(make(1000 + seed, target))
     else:
-        base, variants = SCENARIOS[name]
-        label, make = variants[(seed // 2) % len(variants)]
-    rec = simulate(make(1000 + seed, target))
+        base, make = SCENARIOS[name]
+        p = draw(name, seed)
+        label = ", ".join(f"{k}={v:.2f}" for k, v in p.items())
+        rec = simulate(make(1000 + seed, target, p))
+    t0 = time.perf_counter()
     d = diagnose(rec, base, max_steps=1)
     first = d.named_effects[0] if d.named_effects else None
-    return kind, name, seed, label, "MS" if target is MS else "R3.0", first
+    how = d.steps[0].candidates and next((c.named_by for c in d.steps[0].candidates if c.named_by), None)
+    return kind, name, seed, label, "MS" if target is MS else "R3.0", first, how, time.perf_counter() - t0
 
 
 def main() -> None:
@@ -85,16 +100,19 @@ def main() -> None:
     t0 = time.time()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(case, *zip(*jobs)))
-    print(f"{len(results)} diagnoses in {time.time() - t0:.0f} s")
+    secs = [r[7] for r in results]
+    print(f"{len(results)} diagnoses in {time.time() - t0:.0f} s (per diagnosis: median {np.median(secs):.1f} s, "
+          f"max {np.max(secs):.1f} s)")
     for e in args.effects.split(","):
         rows = [r for r in results if r[0] == "effect" and r[1] == e]
         hits = sum(r[5] == e for r in rows)
         misses = [(r[3], r[4], r[5]) for r in rows if r[5] != e]
-        print(f"{e:>20}: named first in {hits}/{len(rows)} = {100 * hits / len(rows):.0f} %"
+        boot = sum(r[6] == "bootstrap likelihood ratio" for r in rows if r[5] == e)
+        print(f"{e:>20}: named first in {hits}/{len(rows)} = {100 * hits / len(rows):.0f} % ({boot} by the bootstrap)"
               + (f"; misses: {misses}" if misses else ""))
     clean = [r for r in results if r[0] == "clean"]
     quiet = sum(r[5] is None for r in clean)
-    alarms = [(r[3], r[4], r[5]) for r in clean if r[5] is not None]
+    alarms = [(r[3], r[4], r[5], r[6]) for r in clean if r[5] is not None]
     print(f"{'clean data':>20}: nothing named in {quiet}/{len(clean)} = {100 * quiet / max(len(clean), 1):.0f} %"
           + (f"; named: {alarms}" if alarms else ""))
 

@@ -86,6 +86,11 @@ def test_a_hidden_effect_is_named_first(name, cfg, base):
     assert d.named_effects[:1] == [name], d.steps[0].candidates
     before, after = d.steps[0], d.steps[-1]
     assert after.cost < before.cost and after.bic < before.bic
+    # a nested model cannot fit worse: every converged refit is at least as good as the model it
+    # extends, on the same data (1e-9 relative: the solver's tolerances are 1e-10)
+    refits = [c for c in before.candidates if c.converged]
+    assert refits and all(c.cost <= before.cost * (1 + 1e-9) for c in refits), [(c.effect, c.cost) for c in refits]
+    assert all(c.refit.model.endswith(c.effect) and c.refit.cost == c.cost for c in refits)
 
 
 def test_clean_data_name_nothing():
@@ -161,3 +166,124 @@ def test_cphs2017_feedforward_is_found():
     d = diagnose(read_record(path), "visual-lead", max_steps=1)
     assert d.named_effects == ["target_feedforward"]
     assert d.steps[1].vaf > d.steps[0].vaf + 10  # measured 59.0 -> 80.2 %
+
+
+# --- issue 11: the experiment, failing effects, refits ---------------------------------------------
+
+from pilotsim.diagnose import candidate_effects, effect_starts, fit  # noqa: E402
+from pilotsim.effects import exclusion_reason  # noqa: E402
+from pilotsim.records import Experiment  # noqa: E402
+
+
+def test_experiment_from_metadata_files_and_flags(tmp_path):
+    from pilotsim.io import read_record, write_record
+
+    assert Experiment.from_metadata({}) == Experiment() and not Experiment().known
+    e = Experiment.from_metadata({"display": "Pursuit", "motion": "false"})
+    assert e == Experiment(display="pursuit", motion=False)
+    assert Experiment.from_metadata({"display": "pursuit", "motion": True}, display="compensatory",
+                                    motion=False) == Experiment(display="compensatory", motion=False)
+    with pytest.raises(PilotsimError, match="display 'radar' is not one of"):
+        Experiment.from_metadata({"display": "radar"})
+    with pytest.raises(PilotsimError, match="motion 'maybe' is not true or false"):
+        Experiment.from_metadata({"motion": "maybe"})
+    # simulate writes the experiment: the paper's runs are compensatory with motion, a
+    # feedforward needs a display that shows the target, a visual-only model no motion
+    rec = simulate(RunConfig(seed=1, duration=20, measurement_window=15))
+    assert (rec.metadata["display"], rec.metadata["motion"]) == ("compensatory", True)
+    ff = simulate(RunConfig(seed=1, duration=20, measurement_window=15, effects=["target_feedforward"]))
+    assert (ff.metadata["display"], ff.metadata["motion"]) == ("pursuit", True)
+    vis = simulate(RunConfig(seed=1, model="visual-lead"))
+    assert (vis.metadata["display"], vis.metadata["motion"]) == ("compensatory", False)
+    given = simulate(RunConfig(seed=1, duration=20, measurement_window=15, display="preview", motion=False))
+    for suffix in (".csv", ".npz"):
+        path = tmp_path / f"r{suffix}"
+        write_record(given, path)
+        assert Experiment.from_metadata(read_record(path).metadata) == Experiment(display="preview", motion=False)
+    import scipy.io
+
+    mat = tmp_path / "r.mat"
+    scipy.io.savemat(mat, {"t": rec.t, "ft": rec.ft, "e": rec.e, "u": rec.u, "display": "compensatory",
+                           "motion": False})
+    assert Experiment.from_metadata(read_record(mat).metadata) == Experiment(display="compensatory", motion=False)
+
+
+def test_the_experiment_rules_out_what_the_pilot_could_not_use():
+    comp = Experiment(display="compensatory", motion=False)
+    assert "display pursuit or preview" in exclusion_reason(get_effect("target_feedforward"), comp)
+    assert "motion true" in exclusion_reason(get_effect("motion_feedback"), comp)
+    for name in ("visual_lead", "visual_lag", "gain_drift", "control_saturation"):
+        assert exclusion_reason(get_effect(name), comp) is None
+    for name in BUILTIN:  # nothing known: nothing ruled out
+        assert exclusion_reason(get_effect(name), Experiment()) is None
+    assert exclusion_reason(get_effect("target_feedforward"), Experiment(display="preview")) is None
+
+    class NoRequirement:  # a plugin without `requires` is possible anywhere
+        pass
+
+    assert exclusion_reason(NoRequirement(), comp) is None
+    rec = simulate(RunConfig(seed=1, duration=20, measurement_window=15))
+    excluded, warnings = [], []
+    names = candidate_effects(get_model("visual-gain"), rec, None, comp, excluded, warnings)
+    assert "target_feedforward" not in names and "motion_feedback" not in names and "visual_lead" in names
+    assert {e.effect for e in excluded} == {"target_feedforward", "motion_feedback"}
+    names = candidate_effects(get_model("visual-gain"), rec, ["motion_feedback"], comp, excluded, warnings)
+    assert names == ["motion_feedback"] and "impossible in this experiment" in warnings[0]
+
+
+def test_refit_starts_cover_the_range_and_avoid_the_defaults():
+    base = fit(get_model("pool2011"), simulate(RunConfig(seed=2)), None, [], 0, "auto")
+    ctx = EffectContext()
+    eff = get_effect("target_feedforward")
+    ext = eff.extend(base.model, ctx)
+    starts = effect_starts(base, ext, eff, ctx, seed=0)
+    for p in eff.parameters(ctx):
+        col = starts[:, ext.index[p.name]]
+        assert not np.any(np.isclose(col, p.value)) and not np.any(np.isclose(col, eff.neutral(ctx)[p.name]))
+        assert col.max() - col.min() > 0.8 * (p.upper - p.lower)  # spread over the whole range
+    np.testing.assert_array_equal(starts[:, ext.index["K_pv"]], base.theta[base.model.index["K_pv"]])
+
+
+def test_a_failing_effect_is_skipped_and_effects_asked_for_are_not_exceeded(monkeypatch):
+    import pilotsim.diagnose as dg
+
+    class Broken:
+        name = "broken"
+        description = "raises"
+        needs = ()
+
+        def parameters(self, context):
+            return ()
+
+        def neutral(self, context):
+            return {}
+
+        def unsuitable(self, model):
+            return None
+
+        def extend(self, model, context):
+            raise RuntimeError("boom")
+
+    real = dg.get_effect
+    monkeypatch.setattr(dg, "get_effect", lambda n: Broken() if n == "broken" else real(n))
+    rec = simulate(RunConfig(seed=11, target=R3, effects=["target_feedforward"]))
+    d = diagnose(rec, "pool2011", ["broken", "target_feedforward"], max_steps=3)
+    assert [s.model_dump() for s in d.skipped] == [{"effect": "broken", "error": "RuntimeError: boom"}]
+    assert any("broken" in w for w in d.warnings)
+    assert d.named_effects == ["target_feedforward"]
+    # both asked-for effects are done (one added, one dropped): no step tests anything else
+    assert len(d.steps) == 2 and d.steps[1].candidates == []
+    assert {c.effect for c in d.steps[0].candidates} == {"target_feedforward"}
+
+
+def test_a_non_converged_refit_cannot_name_an_effect(monkeypatch):
+    import pilotsim.diagnose as dg
+
+    real_fast, real_solve = dg.fit_fast, dg._solve
+    monkeypatch.setattr(dg, "fit_fast", lambda problem, seed=0: (real_fast(problem, seed)[0], False))
+    monkeypatch.setattr(dg, "_solve", lambda problem, start: (real_solve(problem, start)[0], False))
+    rec = simulate(RunConfig(seed=11, target=R3, effects=["target_feedforward"]))
+    d = diagnose(rec, "pool2011", ["target_feedforward"], max_steps=1, bootstrap=False)
+    (c,) = d.steps[0].candidates
+    assert d.named_effects == [] and c.converged is False and "did not converge" in c.note
+    assert c.bic_gain > 100  # the refit is much better, yet not trusted
