@@ -107,8 +107,8 @@ def main() -> None:
         rows = [r for r in results if r[0] == "effect" and r[1] == e]
         hits = sum(r[5] == e for r in rows)
         misses = [(r[3], r[4], r[5]) for r in rows if r[5] != e]
-        boot = sum(r[6] == "bootstrap likelihood ratio" for r in rows if r[5] == e)
-        print(f"{e:>20}: named first in {hits}/{len(rows)} = {100 * hits / len(rows):.0f} % ({boot} by the bootstrap)"
+        boot = sum(r[6] == "likelihood ratio" for r in rows if r[5] == e)
+        print(f"{e:>20}: named first in {hits}/{len(rows)} = {100 * hits / len(rows):.0f} % ({boot} by the likelihood ratio)"
               + (f"; misses: {misses}" if misses else ""))
     clean = [r for r in results if r[0] == "clean"]
     quiet = sum(r[5] is None for r in clean)

@@ -283,7 +283,7 @@ def test_a_non_converged_refit_cannot_name_an_effect(monkeypatch):
     monkeypatch.setattr(dg, "fit_fast", lambda problem, seed=0: (real_fast(problem, seed)[0], False))
     monkeypatch.setattr(dg, "_solve", lambda problem, start: (real_solve(problem, start)[0], False))
     rec = simulate(RunConfig(seed=11, target=R3, effects=["target_feedforward"]))
-    d = diagnose(rec, "pool2011", ["target_feedforward"], max_steps=1, bootstrap=False)
+    d = diagnose(rec, "pool2011", ["target_feedforward"], max_steps=1, likelihood_ratio=False)
     (c,) = d.steps[0].candidates
     assert d.named_effects == [] and c.converged is False and "did not converge" in c.note
     assert c.bic_gain > 100  # the refit is much better, yet not trusted

@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 from scipy.stats import qmc
 
 from pilotsim.diagnose import signature
@@ -39,9 +38,7 @@ from pilotsim.records import DataRecord, Experiment, FitResult
 N_STARTS = 16  # scrambled Sobol starts of an added effect's parameters over their whole range
 N_LOCAL = 4  # best starts given a short batched local search
 MAX_NFEV = 200  # evaluations of the final local solve (twice, from where the first one stopped)
-LARGE_GAIN = 0.10  # a refit removing this share of the residual power triggers the bootstrap
-N_BOOT = 20  # bootstrap refits behind the fallback's likelihood-ratio p
-MAX_BOOT = 2  # candidates given the fallback per step (the largest gains)
+LARGE_GAIN = 0.10  # a refit removing this share of the residual power is checked by its LR's p
 
 
 @dataclass
@@ -141,45 +138,6 @@ def refit_score(base: Fit, ext: Fit, k: int) -> dict:
             "converged": ext.converged, "starts": ext.starts, "refit": ext.result}
 
 
-def remnant_like(base: Fit, rng: np.random.Generator, draws: int) -> np.ndarray:
-    """Gaussian noise with the base fit's residual spectrum (smoothed periodogram): (draws, N)."""
-    p = base.problem
-    r = p.residuals(base.theta)
-    S = signature.residual_spectrum(r - r.mean(), p.fs, signature.forcing_bins(p)).S
-    w = np.fft.rfft(rng.standard_normal((draws, p.nw)), axis=-1)
-    return np.fft.irfft(w * np.sqrt(S), p.nw, axis=-1)
-
-
-def bootstrap_lr(base: Fit, extended: PilotModel, effect, ctx: EffectContext, lr_obs: float, seed: int,
-                 draws: int = N_BOOT) -> tuple[float, int]:
-    """The likelihood ratio's p under the fitted base model, by parametric bootstrap: ``draws``
-    records with u = the base fit's output plus noise of the residual's colour (the measured e, x
-    and ft kept), the base model and the extension refitted to each (the same search as the real
-    refit). The draws' LRs fix a scaled chi^2 (two moments), whose tail gives p (a plain rank p
-    could not go below 1/(draws + 1))."""
-    rng = np.random.default_rng(seed)
-    p = base.problem
-    rec = p.record
-    u_hat = p.predict(base.theta)
-    noise = remnant_like(base, rng, draws)
-    lrs = []
-    for b in range(draws):
-        u = rec.u.copy()
-        u[p.start:] = u_hat + noise[b]
-        rb = rec.model_copy(update={"u": u})
-        pb = Problem(rb, base.model, p.window, p.initial)
-        th, conv = _solve(pb, base.theta)
-        fb = Fit(base.model, pb, th, float(pb.cost(th)), conv)
-        eb = refit(fb, extended, effect, ctx, rb, p.window, seed + b, p.initial, global_search=False)
-        lrs.append(max(pb.nw * math.log(fb.cost / min(eb.cost, fb.cost)), 0.0))
-    lrs = np.array(lrs)
-    m, v = float(np.mean(lrs)), float(np.var(lrs, ddof=1))
-    if m <= 0 or v <= 0:
-        return (float(lr_obs <= 0)), draws
-    scale, dof = v / (2 * m), 2 * m * m / v
-    return float(stats.chi2.sf(lr_obs / scale, dof)), draws
-
-
 def candidate_effects(model: PilotModel, record: DataRecord, requested: list[str] | None,
                       experiment: Experiment | None = None, excluded: list[Excluded] | None = None,
                       warnings: list[str] | None = None) -> list[str]:
@@ -229,7 +187,7 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
              alpha: float = 0.01, max_steps: int = 3, window: float | None = None, seed: int = 0,
              initial: str = "auto", controlled_element: str | None = None, stick_gain: float | None = None,
              file: str = "", progress=None, display: str | None = None, motion: bool | None = None,
-             bootstrap: bool = True) -> Diagnosis:
+             likelihood_ratio: bool = True) -> Diagnosis:
     """Diagnose ``record`` from ``base_model`` (see the module text); ``progress(message)`` is told
     what is being done. ``display``/``motion`` override the record's metadata (the experiment)."""
     if not (0 < alpha < 1):
@@ -287,19 +245,21 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
             break
         entry.directions = ("the fitted model's remnant-free closed loop" if clean is not None else
                             "the measured e and x (the fitted model's closed loop is unstable)")
+        lr_null: list = []
         tests = [Candidate(**t, df=len(effs[t["effect"]].parameters(ctx)))
-                 for t in signature.score_tests(current, sigs, seed=seed + step, record=clean)]
+                 for t in signature.score_tests(current, sigs, seed=seed + step, record=clean, lr_null=lr_null)]
         entry.candidates = tests
         entry.family_p = min((t.p_adjusted for t in tests), default=1.0)
         significant = entry.family_p < alpha
-        if not significant and not bootstrap:
+        if not significant and not likelihood_ratio:
             break
         # Refits: every candidate within its bounds. Where the calibrated score test says the model
         # misses something, the largest BIC improvement LR - k log N among converged refits is named
         # (a score at a badly wrong base fit can point at a proxy; the refits tell them apart).
         # Where it does not, a refit removing a large share of the residual power is checked by
-        # its likelihood ratio's parametric-bootstrap p (a badly wrong base model costs the score
-        # test its power exactly where the missing effect is largest).
+        # its likelihood ratio's family-wise p under the fitted base model (signature.LRNull): a
+        # badly wrong base model costs the score test its power exactly where the missing effect
+        # is largest.
         refits = {}
         for i, t in enumerate(tests):
             if progress:
@@ -320,19 +280,18 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
                 t.note = "the refit ended above the model it extends: it cannot name the effect"
         ok = [t for t in tests if t.effect in refits and t.converged and t.bic_gain > 0
               and refits[t.effect].cost <= current.cost]
+        n = current.problem.nw
+        for t in tests:  # the refit's likelihood ratio against its null under the base model
+            if t.effect in refits and t.effect in lr_null[0].samples:
+                lr_lin = n * max(1.0 - t.cost / current.cost, 0.0)  # the scale the null is drawn on
+                _, t.lr_p = lr_null[0].p(t.effect, lr_lin)
         how = "score test"
         if not significant:
-            how = "bootstrap likelihood ratio"
-            large = sorted((t for t in ok if t.cost <= (1 - LARGE_GAIN) * current.cost),
-                           key=lambda t: -t.bic_gain)[:MAX_BOOT]
-            for j, t in enumerate(large):
-                if progress:
-                    progress(f"step {step + 1}: bootstrap of the likelihood ratio of {t.effect} "
-                             f"({j + 1} of {len(large)})")
-                t.lr_p, t.lr_draws = bootstrap_lr(current, exts[t.effect], effs[t.effect], ctx, t.lr,
-                                                  seed + 1000 * (step + 1))
-            # Bonferroni over the candidates bootstrapped
-            ok = [t for t in large if t.lr_p * len(large) < alpha]
+            # the score test's power is lost where the base model is badly wrong: a refit that
+            # removes a large share of the residual power is named if its LR is significant
+            how = "likelihood ratio"
+            ok = [t for t in ok if t.cost <= (1 - LARGE_GAIN) * current.cost and t.lr_p is not None
+                  and t.lr_p < alpha]
         if not ok:
             break
         best = max(ok, key=lambda t: t.bic_gain)

@@ -13,8 +13,10 @@ class Candidate(BaseModel):
     """One candidate effect at one step: its calibrated score test and, where refitted, the refit.
 
     ``p_adjusted``: the score test's family-wise p (min-p over all candidates); ``lr_p``: the
-    parametric-bootstrap p of the refit's likelihood ratio, where that fallback ran (see
-    docs/diagnose.md, "When the base model is far off"); ``named_by``: which of the two named it."""
+    family-wise p of the refit's likelihood ratio against its null under the fitted base model
+    (see docs/diagnose.md, "When the base model is far off"); ``named_by``: which of the two named
+    the effect (the likelihood ratio only where the score test is not significant and the refit
+    removes at least 10 % of the residual power)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -36,8 +38,7 @@ class Candidate(BaseModel):
     starts: int | None = None
     note: str | None = None
     lr_p: float | None = None
-    lr_draws: int | None = None
-    named_by: Literal["score test", "bootstrap likelihood ratio"] | None = None
+    named_by: Literal["score test", "likelihood ratio"] | None = None
     refit: FitResult | None = None
 
 

@@ -221,10 +221,31 @@ def covariance(H: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.real((F * w) @ np.conj(F).T) / nfft
 
 
+@dataclass
+class LRNull:
+    """The null distribution of each candidate's refit likelihood ratio under the fitted base model
+    with remnant of the residual's estimated colour, in its Gaussian (small-effect) limit:
+    LR ~ max over probes of (d' n)^2 / (d' d J0), d the signature projected off the base Jacobian,
+    n ~ N(0, Sigma). Drawn jointly for all candidates (as the score test's null), so the same draws
+    give a family-wise (min-p) adjustment. See pilotsim.diagnose, "When the base model is far off"."""
+
+    samples: dict[str, np.ndarray]  # effect -> sorted draws of its LR
+    min_p: np.ndarray  # per draw, the smallest marginal p over the candidates
+
+    def p(self, effect: str, lr: float) -> tuple[float, float]:
+        """(marginal, family-wise adjusted) p of an observed LR."""
+        srt = self.samples[effect]
+        n = srt.size
+        marginal = (n - np.searchsorted(srt, lr, side="left") + 1) / (n + 1)
+        adjusted = (np.count_nonzero(self.min_p <= marginal) + 1) / (n + 1)
+        return float(min(marginal, 1.0)), float(min(adjusted, 1.0))
+
+
 def score_tests(base, candidates: list[Candidate], seed: int = 0, draws: int = N_DRAWS,
-         return_z: bool = False, record: DataRecord | None = None) -> list[dict]:
+         return_z: bool = False, record: DataRecord | None = None, lr_null: list | None = None) -> list[dict]:
     """Each candidate's statistic, marginal p and family-wise adjusted p (see the module text).
-    ``record``: the one the signatures were computed on (its base-model Jacobian is projected out)."""
+    ``record``: the one the signatures were computed on (its base-model Jacobian is projected out).
+    ``lr_null``: a list to which the likelihood ratios' :class:`LRNull` is appended."""
     problem = base.problem
     r = problem.residuals(base.theta)
     J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
@@ -282,6 +303,8 @@ def score_tests(base, candidates: list[Candidate], seed: int = 0, draws: int = N
         p_obs[ci] = float(min((count + 1) / (draws + 1), bound, 1.0))
     min_p = np.min(np.array(p_null), axis=0)
     m = len(present)
+    if lr_null is not None:
+        lr_null.append(_lr_null(D, r, spectrum.S, members, present, candidates, rng, draws))
     for ci in present:
         adj = (np.count_nonzero(min_p <= p_obs[ci]) + 1) / (draws + 1)
         best = members[ci][int(np.argmax(np.abs(z[members[ci]])))]
@@ -291,3 +314,22 @@ def score_tests(base, candidates: list[Candidate], seed: int = 0, draws: int = N
         if return_z:
             out[ci]["z_all"] = z[members[ci]]
     return out
+
+
+def _lr_null(D, r, S, members, present, candidates, rng, draws) -> LRNull:
+    """Draws of the likelihood ratios' joint null in the Gaussian limit (see :class:`LRNull`)."""
+    J0 = float(np.mean(r**2))
+    V = covariance(D, S)
+    dd = np.sum(D**2, axis=1)
+    var = np.clip(np.diag(V), 1e-300, None)
+    scale = var / (dd * J0)  # LR_g = scale_g z_g^2, z_g standard normal, correlated as R
+    R = V / np.sqrt(np.outer(var, var))
+    w, U = np.linalg.eigh(R)
+    Z = rng.standard_normal((draws, len(var))) @ (U * np.sqrt(np.clip(w, 0.0, None))).T
+    samples, p_null = {}, []
+    for ci in present:
+        lr = np.max(scale[members[ci]] * Z[:, members[ci]] ** 2, axis=1)
+        srt = np.sort(lr)
+        samples[candidates[ci].effect] = srt
+        p_null.append((draws - np.searchsorted(srt, lr, side="left")) / draws)
+    return LRNull(samples, np.min(np.array(p_null), axis=0) if p_null else np.ones(draws))
