@@ -1,10 +1,13 @@
-"""How well diagnose's tests are calibrated on data in which nothing is missing.
+"""How well diagnose is calibrated on data in which nothing is missing: its false-alarm rates.
 
-For each clean record (simulated from the base model itself, default remnant), every candidate's
-score z along each of its probes should be standard normal, and each candidate's marginal and
-family-wise p-values uniform. Prints, per candidate, the standard deviation of z over the records
-(1 when the colour is allowed for exactly), the share of marginal p below 0.05 and 0.01, and the
-share of records in which anything would be named at alpha 0.05 and 0.01 (the false-alarm rate).
+For each clean record (simulated from the base model itself, default remnant, display pursuit and
+motion, so that every candidate is tested), the whole diagnosis is run (max_steps 1, alpha 0.01).
+Printed per candidate: the share of records with the score test's marginal p and family-wise
+adjusted p below 0.05 and 0.01, and the same for the family-wise p of the refit's likelihood ratio
+(``lr_p``, computed for every candidate whether or not the fallback would use it: its calibration
+on its own). Then the family-wise false-alarm rates: the score test alone (at 0.05 and 0.01), the
+fallback alone (a refit removing >= 10 % of the residual power with lr_p below alpha), and the
+whole procedure (anything named by diagnose at alpha 0.01). Target (issue 11): within 1.5 x alpha.
 
 Run: python benchmarks/calibrate_diagnose.py [--seeds 100] [--workers 2] [--model pool2011]
 """
@@ -18,25 +21,20 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from pilotsim.diagnose import candidate_effects, context_for, fit, signature
-from pilotsim.effects import get_effect
-from pilotsim.models import get_model
+from pilotsim.diagnose import LARGE_GAIN, diagnose
 from pilotsim.records import ForcingSpec, RunConfig
 from pilotsim.simulate import simulate
 
-NOISE_FREE = os.environ.get("MEASURED") is None
 TARGETS = {"MS": ForcingSpec(name="multisine"), "R3.0": ForcingSpec(name="ramp", params={"rate": 3.0})}
 
 
 def case(model: str, seed: int, target: str):
-    rec = simulate(RunConfig(seed=5000 + seed, model=model, target=TARGETS[target]))
-    base = fit(get_model(model), rec, None, [], seed, "auto")
-    ctx = context_for(rec, None, None, base.problem)
-    names = candidate_effects(base.model, rec, None)
-    clean = signature.noise_free(base, ctx) if NOISE_FREE else None
-    sigs = [signature.signatures(base, get_effect(n), get_effect(n).extend(base.model, ctx), ctx, clean)
-            for n in names]
-    return signature.score_tests(base, sigs, seed=seed, return_z=True, record=clean)
+    rec = simulate(RunConfig(seed=5000 + seed, model=model, target=TARGETS[target], display="pursuit", motion=True))
+    d = diagnose(rec, model, max_steps=1, seed=seed)
+    st = d.steps[0]
+    rows = {c.effect: (c.p_value, c.p_adjusted, c.lr_p if c.lr_p is not None else 1.0,
+                       c.cost is not None and c.cost <= (1 - LARGE_GAIN) * st.cost) for c in st.candidates}
+    return rows, d.named_effects[:1]
 
 
 def main() -> None:
@@ -52,16 +50,20 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(case, *zip(*jobs)))
     print(f"{len(results)} clean {args.model} records ({', '.join(targets)}) in {time.time() - t0:.0f} s")
-    names = [c["effect"] for c in results[0]]
-    print(f"{'candidate':>20} {'sd(z)':>6} {'p<.05':>6} {'p<.01':>6} {'adj<.05':>7} {'adj<.01':>7}")
-    for i, name in enumerate(names):
-        z = np.concatenate([res[i]["z_all"] for res in results])
-        p = np.array([res[i]["p_value"] for res in results])
-        a = np.array([res[i]["p_adjusted"] for res in results])
-        print(f"{name:>20} {np.std(z):6.2f} {np.mean(p < .05):6.2f} {np.mean(p < .01):6.2f} "
-              f"{np.mean(a < .05):7.2f} {np.mean(a < .01):7.2f}")
-    min_adj = np.array([min(c["p_adjusted"] for c in res) for res in results])
-    print(f"{'anything named':>20} {'':>6} {'':>6} {'':>6} {np.mean(min_adj < .05):7.2f} {np.mean(min_adj < .01):7.2f}")
+    names = sorted(results[0][0])
+    print(f"{'candidate':>20} {'p<.05':>6} {'p<.01':>6} {'adj<.05':>7} {'adj<.01':>7} {'LR p<.05':>8} {'LR p<.01':>8}"
+          f" {'large':>6}")
+    for name in names:
+        a = np.array([res[0][name] for res in results], float)
+        print(f"{name:>20} {np.mean(a[:, 0] < .05):6.2f} {np.mean(a[:, 0] < .01):6.2f} {np.mean(a[:, 1] < .05):7.2f} "
+              f"{np.mean(a[:, 1] < .01):7.2f} {np.mean(a[:, 2] < .05):8.2f} {np.mean(a[:, 2] < .01):8.2f}"
+              f" {np.mean(a[:, 3]):6.2f}")
+    score = np.array([min(v[1] for v in res[0].values()) for res in results])
+    fallback = np.array([any(v[3] and v[2] < .01 for v in res[0].values()) for res in results])
+    named = np.array([bool(res[1]) for res in results])
+    print(f"family-wise false alarms: score test {np.mean(score < .05):.3f} at 0.05, {np.mean(score < .01):.3f} at 0.01; "
+          f"likelihood-ratio fallback alone {np.mean(fallback):.3f} at 0.01; "
+          f"whole diagnosis (anything named, alpha 0.01) {np.mean(named):.3f} = {named.sum()}/{named.size}")
 
 
 if __name__ == "__main__":

@@ -239,9 +239,12 @@ def test_refit_starts_cover_the_range_and_avoid_the_defaults():
     starts = effect_starts(base, ext, eff, ctx, seed=0)
     for p in eff.parameters(ctx):
         col = starts[:, ext.index[p.name]]
+        assert not np.any(np.isclose(col, p.value))  # never the simulation default
+        col = col[:-1]  # the Sobol points (the last start has the gain off)
         assert not np.any(np.isclose(col, p.value)) and not np.any(np.isclose(col, eff.neutral(ctx)[p.name]))
         assert col.max() - col.min() > 0.8 * (p.upper - p.lower)  # spread over the whole range
     np.testing.assert_array_equal(starts[:, ext.index["K_pv"]], base.theta[base.model.index["K_pv"]])
+    assert starts[-1, ext.index["K_ff"]] == 0.0
 
 
 def test_a_failing_effect_is_skipped_and_effects_asked_for_are_not_exceeded(monkeypatch):

@@ -29,7 +29,7 @@ from pilotsim.diagnose.result import Candidate, Diagnosis, Excluded, Skipped, St
 from pilotsim.effects import EffectContext, discover, exclusion_reason, get_effect
 from pilotsim.errors import PilotsimError
 from pilotsim.identify import result_for
-from pilotsim.identify.fast import batch_levenberg_marquardt, fit_fast, refine
+from pilotsim.identify.fast import DECIMATE, SHORT_NFEV, batch_levenberg_marquardt, fit_fast, refine
 from pilotsim.identify.problem import Problem
 from pilotsim.models import PilotModel, get_model
 from pilotsim.plant import parse_controlled_element
@@ -101,31 +101,43 @@ def effect_starts(base: Fit, extended: PilotModel, effect, ctx: EffectContext, s
     th = extended.nominal.copy()
     for k, v in base.model.as_dict(base.theta).items():
         th[extended.index[k]] = v
-    out = np.tile(th, (n, 1))
-    out[:, idx] = pts
+    out = np.tile(th, (n + 1, 1))
+    out[:n, idx] = pts
+    # and one start with the effect switched off where "off" is not a simulation default (a gain
+    # of 0, a lead of 0, a limit at its upper bound); the others (omega_ff, tau_ff, tau_m) from
+    # the first Sobol point: from there a descent cannot end above the base fit
+    neutral = effect.neutral(ctx)
+    for j, p in enumerate(effect.parameters(ctx)):
+        off = neutral.get(p.name)
+        out[n, idx[j]] = off if off is not None and not np.isclose(off, p.value) else pts[0, j]
     return np.clip(out, extended.lower, extended.upper)
 
 
 def refit(base: Fit, extended: PilotModel, effect, ctx: EffectContext, record: DataRecord, window, seed: int,
           initial: str, global_search: bool = True) -> Fit:
     """The extended model fitted with its added parameters searched over their whole range: Sobol
-    starts (:func:`effect_starts`) ranked by cost, the best few improved by a batched local search
-    on the decimated problem, the best of those solved to convergence; for an LTI extension the
-    global fast search too. The lowest cost wins; its convergence is reported."""
+    starts (:func:`effect_starts`) ranked by cost on the decimated problem, the best few and the
+    start with the effect off improved together by a batched Levenberg-Marquardt there, the best
+    solved to convergence on the full problem; for an LTI extension the fast estimator's global
+    search over all its parameters too. The lowest cost wins; its convergence is reported."""
     t0 = time.perf_counter()
     problem = Problem(record, extended, window, initial)
     starts = effect_starts(base, extended, effect, ctx, seed)
-    coarse = problem.decimated(8) if extended.is_linear else problem
-    costs = np.atleast_1d(coarse.cost(starts))
-    best = starts[np.argsort(costs)[:N_LOCAL]]
-    thetas, c2 = batch_levenberg_marquardt(coarse, best, 8)
+    coarse = problem.decimated(DECIMATE)
+    costs = np.atleast_1d(coarse.cost(starts[:-1]))
+    best = [starts[i] for i in np.argsort(costs)[:N_LOCAL]] + [starts[-1]]
+    thetas, c2 = batch_levenberg_marquardt(coarse, np.array(best), SHORT_NFEV)
     theta, conv = _solve(problem, thetas[int(np.argmin(c2))])
     cost = float(problem.cost(theta))
-    if global_search and extended.is_linear:
+    if global_search and extended.is_linear:  # the fast estimator's global search over all parameters
         th_g, conv_g = fit_fast(problem, seed)
         c_g = float(problem.cost(th_g))
         if c_g < cost:
             theta, conv, cost = th_g, conv_g, c_g
+    if cost > base.cost:  # ended above the model it extends: descend from the start with the effect off
+        th2, conv2 = _solve(problem, starts[-1])
+        if float(problem.cost(th2)) < cost:
+            theta, conv = th2, conv2
     return _finish(problem, theta, conv, t0, len(starts))
 
 
