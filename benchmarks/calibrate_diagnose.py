@@ -14,8 +14,12 @@ Run: python benchmarks/calibrate_diagnose.py [--seeds 100] [--workers 2] [--mode
 
 from __future__ import annotations
 
-import argparse
 import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # one BLAS thread per worker: threads fighting on 2 cores halve the speed
+
+import argparse
 import time
 from concurrent.futures import ProcessPoolExecutor
 

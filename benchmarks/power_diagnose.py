@@ -9,8 +9,12 @@ Run: python benchmarks/power_diagnose.py gain_drift K_drift 0.2,0.4,0.6,0.8 [--s
 
 from __future__ import annotations
 
-import argparse
 import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # one BLAS thread per worker: threads fighting on 2 cores halve the speed
+
+import argparse
 import time
 from concurrent.futures import ProcessPoolExecutor
 

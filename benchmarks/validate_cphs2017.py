@@ -12,8 +12,12 @@ Run: python benchmarks/validate_cphs2017.py DIR [--model visual-lead] [--workers
 
 from __future__ import annotations
 
-import argparse
 import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # one BLAS thread per worker: threads fighting on 2 cores halve the speed
+
+import argparse
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path

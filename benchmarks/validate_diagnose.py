@@ -16,10 +16,14 @@ Run: python benchmarks/validate_diagnose.py [--seeds 20] [--clean-seeds 40] [--w
 
 from __future__ import annotations
 
-import argparse
 import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")  # one BLAS thread per worker: threads fighting on 2 cores halve the speed
+
+import argparse
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -98,8 +102,12 @@ def main() -> None:
     jobs = [("effect", e, s) for e in args.effects.split(",") for s in range(args.seeds)]
     jobs += [("clean", "none", s) for s in range(args.clean_seeds)]
     t0 = time.time()
+    results = []
     with ProcessPoolExecutor(args.workers) as pool:
-        results = list(pool.map(case, *zip(*jobs)))
+        futures = [pool.submit(case, *job) for job in jobs]
+        for f in as_completed(futures):
+            results.append(f.result())
+            print("  done:", results[-1], flush=True)  # partial results survive an interrupted run
     secs = [r[7] for r in results]
     print(f"{len(results)} diagnoses in {time.time() - t0:.0f} s (per diagnosis: median {np.median(secs):.1f} s, "
           f"max {np.max(secs):.1f} s)")

@@ -391,7 +391,7 @@ def _print_diagnosis(d) -> None:
             title += (f"; family-wise p {fp:.3g} " + ("< alpha: something is missing" if fp < d.alpha
                                                      else ">= alpha: nothing significant"))
         table = Table(title=title, title_justify="left")
-        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted", "LR p (bootstrap)"):
+        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted", "LR p"):
             table.add_column(col, justify="left" if col == "candidate" else "right")
         for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
             table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["probes"]), f"{c['p_value']:.3g}",

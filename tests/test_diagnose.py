@@ -290,3 +290,16 @@ def test_a_non_converged_refit_cannot_name_an_effect(monkeypatch):
     (c,) = d.steps[0].candidates
     assert d.named_effects == [] and c.converged is False and "did not converge" in c.note
     assert c.bic_gain > 100  # the refit is much better, yet not trusted
+
+
+def test_ae4320_compensatory_fixed_base_names_an_equalization():
+    """Real compensatory, fixed-base data: feedforward and motion are impossible and not named;
+    an equalization term is (measured: visual_lead, VAF 72.55 -> 73.12 %)."""
+    from pilotsim.io import read_record
+
+    rec = read_record(shared_data("ae4320/ae4320_dataset.mat"), group="identification")
+    d = diagnose(rec, "visual-gain", max_steps=1, controlled_element="10.62*(s+0.99)/(s*(s^2+2.58*s+7.61))",
+                 display="compensatory", motion=False)
+    assert d.experiment_known and {e.effect for e in d.excluded} == {"target_feedforward", "motion_feedback"}
+    assert d.named_effects[:1] in (["visual_lead"], ["visual_lag"])
+    assert d.steps[1].cost <= d.steps[0].cost
