@@ -7,11 +7,17 @@ tests whose null distribution allows for the remnant's colour, for the closed lo
 are computed from the fitted model's remnant-free loop, so they do not carry the remnant that the
 measured e and x do), for parameters that exist only with the effect (a supremum over probes,
 calibrated by simulation of the joint Gaussian null) and for the number of candidates (min-p
-adjustment). When the smallest adjusted p is below ``alpha`` the model misses something, and every
-candidate is refitted as an extended model, its parameters kept within physical bounds; the one
-with the largest positive BIC improvement (LR - k log N, LR = N log(J_base / J_extended)) is
-added, and the loop repeats until nothing is significant or ``max_steps`` is reached. The
-false-alarm rate is that of the calibrated test alone.
+adjustment). Only the effects the experiment allows are candidates (``Effect.requires`` against
+:class:`pilotsim.records.Experiment`); a candidate whose ``extend`` or probes raise is dropped and
+listed as skipped. Every candidate is then refitted as an extended model, its added parameters
+searched over their whole range within physical bounds (:func:`refit`). When the smallest
+adjusted p is below ``alpha`` the model misses something, and among the converged refits that fit
+at least as well as the model they extend the one with the largest positive BIC improvement
+(LR - k log N, LR = N log(J_base / J_extended)) is added. When it is not, a refit that removes at
+least ``LARGE_GAIN`` of the residual power is still added if its likelihood ratio is significant
+against its own joint null under the fitted base model (:class:`signature.LRNull`): a badly wrong
+base model costs the score test its power where the missing effect is largest. The loop repeats
+until nothing is named or ``max_steps`` is reached.
 """
 
 from __future__ import annotations
