@@ -270,8 +270,12 @@ def test_a_failing_effect_is_skipped_and_effects_asked_for_are_not_exceeded(monk
     real = dg.get_effect
     monkeypatch.setattr(dg, "get_effect", lambda n: Broken() if n == "broken" else real(n))
     rec = simulate(RunConfig(seed=11, target=R3, effects=["target_feedforward"]))
-    d = diagnose(rec, "pool2011", ["broken", "target_feedforward"], max_steps=3)
-    assert [s.model_dump() for s in d.skipped] == [{"effect": "broken", "error": "RuntimeError: boom"}]
+    meta = {k: v for k, v in rec.metadata.items() if k not in ("display", "motion")}
+    d = diagnose(rec.model_copy(update={"metadata": meta}), "pool2011", ["broken", "target_feedforward"],
+                 max_steps=3)
+    out = d.to_json()  # nothing known about the experiment, and the JSON says so
+    assert out["experiment"] == {"display": None, "motion": None} and out["experiment_known"] is False
+    assert out["skipped"] == [{"effect": "broken", "error": "RuntimeError: boom"}] and out["excluded"] == []
     assert any("broken" in w for w in d.warnings)
     assert d.named_effects == ["target_feedforward"]
     # both asked-for effects are done (one added, one dropped): no step tests anything else
