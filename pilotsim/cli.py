@@ -87,12 +87,15 @@ def cli() -> None:
 @click.option("--duration", type=float, help="Run length, s (default 90).")
 @click.option("--measurement-window", type=float, help="Final part used for identification, s (default 81.92).")
 @click.option("--fs", type=float, help="Sample rate, Hz (default 100).")
+@click.option("--display", type=click.Choice(["compensatory", "pursuit", "preview"]),
+              help="The experiment's display, written to the metadata (default: from the model).")
+@click.option("--motion/--no-motion", default=None, help="Whether the simulator moved (default: from the model).")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .csv or .npz.")
 @_errors
 def simulate(target, target_param, disturbance, disturbance_param, model, param, effect, effect_param,
-             controlled_element, stick_gain, remnant_ratio, seed, duration, measurement_window, fs, config_file,
-             output) -> None:
+             controlled_element, stick_gain, remnant_ratio, seed, duration, measurement_window, fs, display, motion,
+             config_file, output) -> None:
     """Simulate the closed loop and write the run in the exchange format."""
     from pilotsim.io import write_record
     from pilotsim.simulate import simulate_config
@@ -117,7 +120,8 @@ def simulate(target, target_param, disturbance, disturbance_param, model, param,
         cfg["params"] = {**cfg.get("params", {}), **parse_pairs(effect_param, "--effect-param")}
     for key, value in (("model", model), ("controlled_element", controlled_element), ("stick_gain", stick_gain),
                        ("remnant_ratio", remnant_ratio), ("seed", seed), ("duration", duration),
-                       ("measurement_window", measurement_window), ("fs", fs)):
+                       ("measurement_window", measurement_window), ("fs", fs), ("display", display),
+                       ("motion", motion)):
         if value is not None:
             cfg[key] = value
     record = simulate_config(cfg)

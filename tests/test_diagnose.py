@@ -307,3 +307,13 @@ def test_ae4320_compensatory_fixed_base_names_an_equalization():
     assert d.experiment_known and {e.effect for e in d.excluded} == {"target_feedforward", "motion_feedback"}
     assert d.named_effects[:1] in (["visual_lead"], ["visual_lag"])
     assert d.steps[1].cost <= d.steps[0].cost
+
+
+def test_cli_simulate_writes_the_experiment(tmp_path):
+    from pilotsim.io import read_record
+
+    path = tmp_path / "r.csv"
+    r = CliRunner().invoke(cli, ["simulate", "--duration", "20", "--measurement-window", "15", "--display",
+                                 "pursuit", "--no-motion", "-o", str(path)])
+    assert r.exit_code == 0, r.output
+    assert Experiment.from_metadata(read_record(path).metadata) == Experiment(display="pursuit", motion=False)
