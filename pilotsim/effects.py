@@ -67,6 +67,7 @@ class TargetFeedforward:
     name = "target_feedforward"
     description = "feedforward from ft through the inverse controlled element"
     needs = ("ft",)
+    requires = {"display": ("pursuit", "preview")}  # the pilot must see the target
 
     def parameters(self, context):
         return (Parameter("K_ff", 0.8, 0.0, 1.5, "-", "feedforward gain (1: the exact inverse)"),
@@ -101,6 +102,7 @@ class MotionFeedback:
     name = "motion_feedback"
     description = "vestibular feedback of attitude x (pool2011's motion channel)"
     needs = ("x",)
+    requires = {"motion": (True,)}  # the simulator must move
 
     def parameters(self, context):
         return (Parameter("K_pm", 4.0, 0.0, 10.0, "-", "motion gain"),
@@ -120,6 +122,7 @@ class MotionFeedback:
 
 
 class _VisualTerm:
+    requires: ClassVar[dict] = {}  # possible in any experiment
     param: ClassVar[Parameter]
     slot: ClassVar[str]
     probe_values: ClassVar[tuple[float, ...]]
@@ -177,6 +180,7 @@ class GainDrift:
     name = "gain_drift"
     description = "visual gain drifting linearly over the measurement window"
     needs = ()
+    requires = {}
 
     def parameters(self, context):
         return (Parameter("K_drift", 0.6, -0.9, 0.9, "-", "change of the visual gain over the window, fraction"),)
@@ -203,6 +207,7 @@ class ControlSaturation:
     name = "control_saturation"
     description = "control output clipped at a limit"
     needs = ()
+    requires = {}
 
     def parameters(self, context):
         peak = context.u_peak
@@ -289,3 +294,20 @@ def describe_parameters(cls: type, context: EffectContext | None = None) -> list
     neutral = eff.neutral(context)
     return [{"name": p.name, "default": p.value, "range": [p.lower, p.upper], "neutral": neutral.get(p.name),
              "unit": p.unit, "description": p.description} for p in eff.parameters(context)]
+
+
+def exclusion_reason(effect, experiment) -> str | None:
+    """Why the experiment rules ``effect`` out, or None where it allows it (or does not say).
+
+    ``effect.requires`` (optional; none means no requirement) maps a field of
+    :class:`pilotsim.records.Experiment` (``display``, ``motion``) to the values that make the effect
+    possible. An unknown field (None) rules nothing out."""
+    for key, allowed in (getattr(effect, "requires", None) or {}).items():
+        value = getattr(experiment, key, None)
+        if value is None or value in tuple(allowed):
+            continue
+        def show(v):
+            return str(v).lower() if isinstance(v, bool) else str(v)
+        return (f"needs {key} {' or '.join(show(a) for a in allowed)}; "
+                f"the experiment's {key} is {show(value)}")
+    return None
