@@ -129,10 +129,10 @@ def refit(base: Fit, extended: PilotModel, effect, ctx: EffectContext, record: D
     t0 = time.perf_counter()
     problem = Problem(record, extended, window, initial)
     starts = effect_starts(base, extended, effect, ctx, seed)
-    coarse = problem.decimated(DECIMATE)
+    coarse = problem.decimated(problem.decimation_factor(DECIMATE))
     costs = np.atleast_1d(coarse.cost(starts[:-1]))
     best = [starts[i] for i in np.argsort(costs)[:N_LOCAL]] + [starts[-1]]
-    thetas, c2 = batch_levenberg_marquardt(coarse, np.array(best), SHORT_NFEV)
+    thetas, c2, _ = batch_levenberg_marquardt(coarse, np.array(best), SHORT_NFEV)  # failed starts: cost inf
     theta, conv = _solve(problem, thetas[int(np.argmin(c2))])
     cost = float(problem.cost(theta))
     if global_search and extended.is_linear:  # the fast estimator's global search over all parameters
