@@ -39,6 +39,7 @@ import scipy.fft as sfft
 from pydantic import BaseModel, ConfigDict
 
 from pilotsim.errors import PilotsimError
+from pilotsim.records import json_safe
 
 COND_LIMIT = 1e8  # condition number of the scaled information matrix above which a condition is flagged
 REL_STD_LIMIT = 1.0  # a predicted std above 100 % of the true value: a linearised prediction means nothing
@@ -315,13 +316,6 @@ def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[s
 def design_json(design: Design, comparison: dict | None = None) -> dict[str, Any]:
     """The ``--json`` object: {"model", "conditions": {NAME: {identifiable, condition_number, reason,
     parameters: {P: {true, std, std_pct, ...}}, ...}}}; non-finite numbers become null."""
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        return v
-
     from pilotsim.report import json_numbers
 
     d = design.model_dump()
@@ -330,7 +324,7 @@ def design_json(design: Design, comparison: dict | None = None) -> dict[str, Any
     if comparison:
         for c, per in comparison.items():
             d["conditions"][c]["monte_carlo"] = per
-    return clean(d)
+    return json_safe(d)
 
 
 def design_text(design: Design, comparison: dict | None = None) -> str:
@@ -807,14 +801,5 @@ def design_json_opt(res: OptimizeResult) -> dict[str, Any]:
     d = res.model_dump()
     d.pop("toml")
     both = Design(model=res.model, conditions={res.name: res.prediction, res.reference: res.reference_prediction})
-    return design_json(both) | {"optimize": _clean(d)}
+    return design_json(both) | {"optimize": json_safe(d)}
 
-
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_clean(x) for x in v]
-    return v

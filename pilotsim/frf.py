@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pilotsim.errors import PilotsimError
 from pilotsim.models import PilotModel, get_model
 from pilotsim.plant import ControlledElement, parse_controlled_element
-from pilotsim.records import DataRecord, FitResult, RunConfig
+from pilotsim.records import DataRecord, FitResult, RunConfig, json_safe
 
 LINE_RATIO = 1e3  # a line's power over the median of the six bins around it
 LINE_FLOOR = 1e-8  # ... and at least this share of the signal's strongest bin
@@ -611,13 +611,4 @@ def _same_file(name, files: Sequence[str]) -> bool:
 
 def to_json(result: FrfResult) -> dict:
     """The result as plain JSON (NaN and infinities as null)."""
-    def clean(o):
-        if isinstance(o, float) and not math.isfinite(o):
-            return None
-        if isinstance(o, dict):
-            return {k: clean(v) for k, v in o.items()}
-        if isinstance(o, list):
-            return [clean(v) for v in o]
-        return o
-
-    return clean(result.model_dump(mode="json"))
+    return json_safe(result.model_dump(mode="json"))

@@ -25,6 +25,18 @@ def _to_array(v: Any) -> np.ndarray:
 Array = Annotated[np.ndarray, BeforeValidator(_to_array), PlainSerializer(lambda a: a.tolist(), return_type=list)]
 
 
+
+def json_safe(obj: Any) -> Any:
+    """Plain JSON without NaN or infinities: None where a number is undefined (dicts, lists nested)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 class DataRecord(BaseModel):
     """One run of a tracking task: time and signals on a uniform grid, plus metadata.
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from pilotsim.errors import PilotsimError
 from pilotsim.models import get_model
+from pilotsim.records import json_safe
 from pilotsim.store import Store
 from pilotsim.stats import p_text, summarize
 
@@ -63,16 +64,6 @@ def describe_forcing(spec: dict | None) -> str:
     return f"{spec['name']}({params})"
 
 
-def _clean(obj):
-    """JSON without NaN: None where a number is undefined."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    return obj
-
 
 def json_numbers(obj):
     """Infinite numbers (a step's rate) as the strings "inf"/"-inf", which JSON cannot hold as numbers."""
@@ -89,7 +80,7 @@ def summary_json(store_path) -> dict:
     """Per condition and parameter: mean, bias, spread, Lilliefors D and p ("<= 0.001" at the table's
     floor), n, normal; ``definitions``: each condition's target, disturbance and run overrides."""
     _, _, _, summary = load(store_path)
-    return _clean({"conditions": {c: {k: {f: (p_text(v) if f == "lilliefors_p" else v) for f, v in s.items()
+    return json_safe({"conditions": {c: {k: {f: (p_text(v) if f == "lilliefors_p" else v) for f, v in s.items()
                                            if f in ("mean", "bias_pct", "std_pct", "lilliefors_D", "lilliefors_p",
                                                     "n", "normal")}
                                       for k, s in params.items()}
@@ -183,7 +174,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, progress=None) -> 
                                                    seeds_for(config.seed, 0)[0]))
     tick()
 
-    summary_clean = _clean({**summary, "conditions": {
+    summary_clean = json_safe({**summary, "conditions": {
         c: {k: {**s, "lilliefors_p": p_text(s["lilliefors_p"])} for k, s in ps.items()}
         for c, ps in summary["conditions"].items()}})
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
