@@ -86,12 +86,7 @@ def bode(channels: dict[str, dict], curves: Sequence[tuple[str, np.ndarray, dict
             am.loglog(omega, np.abs(hm), color=COLORS[k % len(COLORS)], lw=1.3, label=label)
             ap.semilogx(omega, phm, color=COLORS[k % len(COLORS)], lw=1.3)
         am.set_title(f"${name.replace('H_', 'H_{')}}}$ (input {c['input'] if c else '?'})", fontsize=9)
-        am.set_ylabel("|H|", fontsize=8)
-        ap.set_ylabel("phase, deg", fontsize=8)
-        ap.set_xlabel("$\\omega$, rad/s", fontsize=8)
-        for ax in (am, ap):
-            ax.tick_params(labelsize=7)
-            ax.grid(True, which="both", lw=0.3, color="#ddd")
+        _style_bode(am, ap, "|H|")
         am.legend(fontsize=6, loc="best")
     if title:
         fig.suptitle(title, fontsize=10)
@@ -135,12 +130,7 @@ def open_loop_figure(result: FrfResult, curve: tuple[np.ndarray, np.ndarray] | N
                     f"GM {_f(m.gain_margin)}")
     am.set_title("open loop $L = K_{du} H_c (H_e - H_x)$\n" + "\n".join(text), fontsize=8)
     am.legend(fontsize=7)
-    am.set_ylabel("|L|", fontsize=8)
-    ap.set_ylabel("phase, deg", fontsize=8)
-    ap.set_xlabel("$\\omega$, rad/s", fontsize=8)
-    for ax in (am, ap):
-        ax.tick_params(labelsize=7)
-        ax.grid(True, which="both", lw=0.3, color="#ddd")
+    _style_bode(am, ap, "|L|")
     fig.tight_layout()
     return png(fig)
 
@@ -321,3 +311,13 @@ def write_identify_report(rows: Sequence[dict], out_dir: str | Path, group: str 
                                      stick_gain=float(record.metadata.get("stick_gain", 0.0)), open_loop=""))
     text = "".join(json.dumps(r) + "\n" for r in rows)
     return write_frf_report(results, out_dir, "pilotsim identify", {"fits.jsonl": text})
+
+
+def _style_bode(am, ap, magnitude_label: str) -> None:
+    """Labels, ticks and grid of a magnitude/phase pair of axes."""
+    am.set_ylabel(magnitude_label, fontsize=8)
+    ap.set_ylabel("phase, deg", fontsize=8)
+    ap.set_xlabel("$\\omega$, rad/s", fontsize=8)
+    for ax in (am, ap):
+        ax.tick_params(labelsize=7)
+        ax.grid(True, which="both", lw=0.3, color="#ddd")
