@@ -468,6 +468,170 @@ class PilotModel:
         return np.fft.irfft(total, nfft)[..., :n]
 
 
+class LinearEvaluator:
+    """A linear model's output spectrum U_hat = sum_ch H_ch I_ch and its derivatives, for fixed input
+    spectra on a fixed grid: what an estimator evaluates thousands of times.
+
+    The parts of each channel that do not depend on theta (its sign, its sensor and its input's
+    spectrum) are multiplied together once, here, and H_nm (shared by all channels) once per
+    evaluation; the derivatives are built from the channel outputs (d/d gain = output / gain and so
+    on), so a derivative costs one product, not a frequency response per parameter and input.
+    The same numbers as ``sum_k response(omega, theta)[k] * spectra[k]`` and ``jacobian`` combined
+    the same way, to rounding (tests check both)."""
+
+    def __init__(self, model: "PilotModel", omega: np.ndarray, spectra: Mapping[str, np.ndarray]) -> None:
+        if not model.is_linear:
+            raise PilotsimError(f"model {model.name!r} is not linear time-invariant: no LinearEvaluator")
+        self.model = model
+        self.omega = np.asarray(omega, float)
+        self.s = 1j * self.omega
+        self._om2 = self.omega * self.omega
+        self.n_params = len(model.parameters)
+        idx = model.index
+        self._parts = []
+        for ch in model.channels:
+            fixed = ch.sign * np.asarray(spectra[ch.input], complex)
+            if ch.sensor:
+                fixed = fixed * sensor_response(ch.sensor, self.s)
+            self._parts.append((idx[ch.gain], idx[ch.delay], idx[ch.lead] if ch.lead else None,
+                                idx[ch.lag] if ch.lag else None, idx[ch.lowpass] if ch.lowpass else None, fixed))
+        self._w, self._z = idx[model.nm[0]], idx[model.nm[1]]
+        # delay_response's factorisation on a uniform grid from 0, with its grids computed once
+        m = self.omega.size
+        self._grid = None
+        if m > 4 * _BLOCK and self.omega[0] == 0.0:
+            d = self.omega[1]
+            nb = -(-m // _BLOCK)
+            if (abs(self.omega[-1] - d * (m - 1)) <= 1e-9 * abs(self.omega[-1])
+                    and abs(self.omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(self.omega[m // 2])):
+                self._grid = (d * np.arange(_BLOCK), d * _BLOCK * np.arange(nb))
+
+    def _delay(self, tau: np.ndarray) -> np.ndarray:
+        """e^{-j omega tau} for tau of shape (..., 1) (``delay_response``)."""
+        if self._grid is None:
+            return delay_response(tau, self.omega)
+        fine, coarse = self._grid
+        out = _phasor(tau * coarse)[..., :, None] * _phasor(tau * fine)[..., None, :]
+        return out.reshape(out.shape[:-2] + (-1,))[..., :self.omega.size]
+
+    def _inverse_den(self, theta: np.ndarray):
+        """(1 / (s^2 + 2 zeta omega_nm s + omega_nm^2), omega_nm, zeta_nm)."""
+        w = theta[..., self._w, None]
+        z = theta[..., self._z, None]
+        re = w * w - self._om2
+        im = (2 * z * w) * self.omega
+        mag2 = re * re
+        mag2 += im * im
+        inv = np.empty(mag2.shape, complex)
+        np.divide(re, mag2, out=inv.real)
+        np.divide(im, mag2, out=inv.imag)
+        np.negative(inv.imag, out=inv.imag)
+        return inv, w, z
+
+    def _base(self, theta: np.ndarray, part) -> np.ndarray:
+        """A channel's output without its gain and lead and without H_nm."""
+        _, di, _, ti, pi, fixed = part
+        h = self._delay(theta[..., di, None])
+        h *= fixed
+        if ti is not None:
+            h /= 1 + theta[..., ti, None] * self.s
+        if pi is not None:
+            h *= lowpass_response(theta[..., pi, None], self.s)[0]
+        return h
+
+    def bases(self, theta: np.ndarray) -> list[np.ndarray]:
+        """The output's basis spectra for fixed delays, lags and neuromuscular parameters, in the
+        channels' order: per channel H_nm x base (the output per unit gain) and, with a lead, the
+        same times s (the output per unit gain x lead). U_hat = sum_ch K (b_ch + T_L b_ch s)."""
+        theta = np.asarray(theta, float)
+        inv, w, _ = self._inverse_den(theta)
+        hnm = inv
+        hnm *= w * w
+        out = []
+        for part in self._parts:
+            b = self._base(theta, part)
+            b *= hnm
+            out.append(b)
+            if part[2] is not None:
+                out.append(b * self.s)
+        return out
+
+    def spectrum(self, theta: np.ndarray) -> np.ndarray:
+        """U_hat(j omega), shape theta.shape[:-1] + omega.shape."""
+        theta = np.asarray(theta, float)
+        total = None
+        for part in self._parts:
+            gi, _, li, _, _, _ = part
+            h = self._base(theta, part)
+            k = theta[..., gi, None]
+            if li is not None:  # K (1 + T_L s) base = K base + K T_L (s base)
+                lead = h * self.s
+                lead *= k * theta[..., li, None]
+                h *= k
+                h += lead
+            else:
+                h *= k
+            if total is None:
+                total = h
+            else:
+                total += h
+        inv, w, _ = self._inverse_den(theta)
+        inv *= w * w
+        total *= inv
+        return total
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """d U_hat / d theta, shape theta.shape[:-1] + (n_params,) + omega.shape."""
+        theta = np.asarray(theta, float)
+        s = self.s
+        inv, w, z = self._inverse_den(theta)
+        hnm = inv * (w * w)
+        out = np.empty(theta.shape[:-1] + (self.n_params,) + self.omega.shape, complex)
+        written: set[int] = set()
+
+        def put(row: int, value: np.ndarray) -> None:
+            if row in written:
+                out[..., row, :] += value
+            else:
+                out[..., row, :] = value
+                written.add(row)
+
+        total = None
+        for part in self._parts:
+            gi, di, li, ti, pi, _ = part
+            base = self._base(theta, part)
+            base *= hnm
+            k = theta[..., gi, None]
+            if li is not None:
+                sb = base * s
+                d_gain = sb * theta[..., li, None]
+                d_gain += base
+                sb *= k
+                put(li, sb)  # K s base
+            else:
+                d_gain = base
+            put(gi, d_gain)
+            y = d_gain * k
+            if ti is not None:
+                put(ti, -y * s / (1 + theta[..., ti, None] * s))
+            put(di, y * -s)
+            if pi is not None:
+                w_lp = theta[..., pi, None]
+                _, lp_den = lowpass_response(w_lp, s)
+                put(pi, y * (2 / w_lp - (2 * LOWPASS_ZETA * s + 2 * w_lp) / lp_den))
+            if total is None:
+                total = y
+            else:
+                total += y
+        # d log H_nm / d omega_nm = 2/omega_nm - (2 zeta s + 2 omega_nm) / den, d/d zeta_nm = -2 omega_nm s / den
+        t_inv = total * inv
+        put(self._w, total * (2 / w) - t_inv * (2 * w + (2 * z) * s))
+        put(self._z, t_inv * (-2 * w * s))
+        for row in set(range(self.n_params)) - written:
+            out[..., row, :] = 0.0
+        return out
+
+
 def fft_length(n: int) -> int:
     """FFT length for a linear (non-circular) convolution of n samples with a decaying response."""
     from scipy.fft import next_fast_len

@@ -197,12 +197,13 @@ def test_batch_levenberg_marquardt_goes_on_when_one_start_is_singular(pool_probl
     bad = good.copy()
     bad[0] = 1.2345  # marker: this start's Jacobian is zero (a singular normal matrix)
 
-    def jacobian(th):
-        jac = coarse.jacobian(th)
+    def jacobian_rows(th):
+        jac = coarse.jacobian_rows(th)
         jac[th[:, 0] == 1.2345] = 0.0
         return jac
 
-    wrapped = _Wrapped(coarse, jacobian)
+    wrapped = _Wrapped(coarse, None)
+    wrapped.jacobian_rows = jacobian_rows
     c0 = coarse.cost(np.array([bad, good]))
     thetas, costs, failed = batch_levenberg_marquardt(wrapped, np.array([bad, good]), 6)
     assert failed.tolist() == [True, False]

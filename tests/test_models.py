@@ -73,3 +73,59 @@ def test_vector_checks_names_and_bounds():
         m.vector({"tau_v": 2})
     with pytest.raises(PilotsimError, match="unknown model"):
         get_model("nope")
+
+
+def _linear_models():
+    """Every preset, and pool2011/visual-lead extended by each built-in LTI effect (lag, lowpass,
+    sensor-and-lowpass feedforward channels, a second delay...)."""
+    from pilotsim.effects import EFFECTS, EffectContext, extend_model
+
+    out = dict(PRESETS)
+    ctx = EffectContext(u_peak=1.0)
+    for base in ("pool2011", "visual-lead", "visual-gain"):
+        for eff in ("visual_lead", "visual_lag", "target_feedforward", "motion_feedback"):
+            try:
+                m = extend_model(get_model(base), [eff], ctx)
+            except PilotsimError:  # unsuitable for this base (already has the term)
+                continue
+            if m.is_linear:
+                out[m.name] = m
+    assert {"pool2011+target_feedforward", "visual-gain+visual_lag"} <= set(out)
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(_linear_models()))
+def test_linear_evaluator_is_the_responses_times_the_inputs(name):
+    # independent route: the model's own response() and jacobian() per input, times that input's
+    # spectrum, summed; the evaluator reorders the same products, so they agree to rounding (1e-12)
+    from pilotsim.models import LinearEvaluator
+
+    m = _linear_models()[name]
+    rng = np.random.default_rng(3)
+    omega = np.linspace(0.0, 60.0, 301)
+    spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}
+    thetas = m.lower + rng.random((4, len(m.names))) * (m.upper - m.lower)
+    thetas[:, m.index["omega_nm"]] = np.clip(thetas[:, m.index["omega_nm"]], 6.0, None)
+    ev = LinearEvaluator(m, omega, spectra)
+    resp = m.response(omega, thetas)
+    expect = sum(resp[k] * spectra[k] for k in m.inputs)
+    scale = np.abs(expect).max()
+    np.testing.assert_allclose(ev.spectrum(thetas), expect, rtol=0, atol=1e-12 * scale)
+    jac = m.jacobian(omega, thetas)
+    expect_j = sum(jac[k] * spectra[k] for k in m.inputs)
+    got = ev.jacobian(thetas)
+    assert got.shape == (4, len(m.names), omega.size)
+    for i, p in enumerate(m.names):
+        np.testing.assert_allclose(got[:, i], expect_j[:, i], rtol=0, atol=1e-12 * np.abs(expect_j[:, i]).max() + 1e-300,
+                                   err_msg=f"{name} d/d{p}")
+    basis = ev.bases(thetas)
+    k = {ch.gain: thetas[:, m.index[ch.gain], None] for ch in m.channels}
+    rebuilt = 0
+    j = 0
+    for ch in m.channels:
+        rebuilt = rebuilt + k[ch.gain] * basis[j]
+        j += 1
+        if ch.lead:
+            rebuilt = rebuilt + k[ch.gain] * thetas[:, m.index[ch.lead], None] * basis[j]
+            j += 1
+    np.testing.assert_allclose(rebuilt, expect, rtol=0, atol=1e-12 * scale)

@@ -7,13 +7,21 @@
    is ranked by the cost with its best gains, so the search is over 4 dimensions (pool2011), not 7.
 2. Local search: the best few screened points, mapped back to the model's parameters and put
    inside the bounds, are improved together by a batched Levenberg-Marquardt with the analytic
-   Jacobian from the frequency-response derivatives (steps projected onto the bounds).
+   Jacobian from the frequency-response derivatives (steps projected onto the bounds, Nielsen's
+   damping rule). Starts that have found their basin stop, and starts that meet in one basin
+   merge, so the work goes to the starts still travelling: in the slow-ramp conditions the right
+   basin (motion gain and delay) is often reached last, from a start that looked worse at first.
 3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
-   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed); the
-   lowest coarse point is then solved to convergence on the full problem, whose cost is the one
-   reported (``solve``: Levenberg-Marquardt with an active set for the bounds; ``refine``, scipy's
-   trust-region reflective solver, reaches the same optimum more slowly and is kept for callers
-   that want scipy's result object).
+   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed). The
+   lowest point is then solved to convergence on that coarse problem, on the problem decimated 4
+   times, and on the full problem, whose cost is the one reported (``solve``: Levenberg-Marquardt
+   with an active set for the bounds); each level starts next to its optimum, so the expensive
+   full-rate Jacobian is needed only a few times. ``refine``, scipy's trust-region reflective
+   solver, reaches the same optimum more slowly and is kept for callers that want scipy's result
+   object.
+
+The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra, sensors
+and signs multiplied once per problem; derivatives from the channel outputs).
 """
 
 from __future__ import annotations
@@ -30,7 +38,9 @@ _log = logging.getLogger(__name__)
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
 N_REFINE = 8  # screened points given a local solve on the coarse problem
-SHORT_NFEV = 12  # iterations of that solve; the best is then solved to convergence on the full problem
+SHORT_NFEV = 20  # iterations of that search; the best is then solved to convergence, coarse to fine
+SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
+MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
@@ -46,25 +56,11 @@ def _basis_layout(model):
     return layout, nonlinear
 
 
-def _basis(problem: Problem, theta: np.ndarray, layout) -> np.ndarray:
-    """The window responses of each linear coefficient's basis function: shape (P, N, q)."""
-    model = problem.model
-    s = 1j * problem.omega
-    base_theta = theta.copy()
-    for ch, names in layout:
-        base_theta[..., model.index[ch.gain]] = 1.0
-        if ch.lead:
-            base_theta[..., model.index[ch.lead]] = 0.0
-    hnm, _, _ = model._nm(s, base_theta)
-    spectra = []
-    for ch, names in layout:
-        b = model._channel(ch, s, base_theta) * hnm * problem.spectra[ch.input]
-        spectra.append(b)
-        if ch.lead:
-            spectra.append(b * s)
-    stacked = np.stack(spectra, axis=-2)  # (P, q, m)
+def _basis(problem: Problem, theta: np.ndarray) -> np.ndarray:
+    """The window responses of each linear coefficient's basis function: shape (P, q, N)."""
+    stacked = np.stack(problem.evaluator.bases(theta), axis=-2)  # (P, q, m)
     problem.count_evaluations(theta.shape[0] * stacked.shape[-2])
-    return np.swapaxes(problem._to_time(stacked), -1, -2)
+    return problem.to_time(stacked)
 
 
 def _coefficients_to_theta(model, theta, coef, layout) -> np.ndarray:
@@ -80,6 +76,23 @@ def _coefficients_to_theta(model, theta, coef, layout) -> np.ndarray:
     return out
 
 
+def _least_squares(a: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """min |u - c A| for each block row A (P, q, N): batched normal equations on columns scaled to
+    unit norm; a block whose normal matrix is singular or ill-conditioned (1e12) is solved by SVD."""
+    norm = np.sqrt(np.einsum("pqn,pqn->pq", a, a))
+    norm[norm == 0] = 1.0
+    an = a / norm[..., None]
+    g = an @ np.swapaxes(an, -1, -2)
+    b = an @ u
+    coef = np.empty_like(b)
+    ok = np.linalg.cond(g) < 1e12
+    if ok.any():
+        coef[ok] = np.linalg.solve(g[ok], b[ok][..., None])[..., 0]
+    for i in np.flatnonzero(~ok):
+        coef[i] = np.linalg.lstsq(an[i].T, u, rcond=None)[0]
+    return coef / norm
+
+
 def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[float, np.ndarray]]:
     """(variable-projection cost, full theta inside the bounds) for each screened point, best first."""
     model = problem.model
@@ -89,14 +102,15 @@ def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[
     thetas = np.tile(model.nominal, (n_points, 1))  # nominal values only fill the linear slots
     thetas[:, nonlinear] = pts
     found = []
-    for i in range(0, thetas.shape[0], 8):
-        block = thetas[i:i + 8]
-        A = _basis(problem, block, layout)
-        for th, a in zip(block, A):
-            coef, *_ = np.linalg.lstsq(a, problem.u, rcond=None)
-            r = problem.u - a @ coef
-            full = np.clip(_coefficients_to_theta(model, th, coef, layout), lo, hi)
-            found.append((float(r @ r) / problem.nw, full))
+    for i in range(0, thetas.shape[0], 16):
+        block = thetas[i:i + 16]
+        A = _basis(problem, block)
+        coef = _least_squares(A, problem.u)
+        r = problem.u - np.einsum("pq,pqn->pn", coef, A)
+        costs = np.einsum("pn,pn->p", r, r) / problem.nw
+        for th, c, cost in zip(block, coef, costs):
+            full = np.clip(_coefficients_to_theta(model, th, c, layout), lo, hi)
+            found.append((float(cost), full))
     found.sort(key=lambda item: item[0])
     return found
 
@@ -114,84 +128,111 @@ def refine(problem: Problem, theta0: np.ndarray, max_nfev: int = 100):
                          method="trf", x_scale="jac", ftol=1e-10, xtol=1e-9, gtol=1e-10, max_nfev=max_nfev)
 
 
+def _damping_update(lam: np.ndarray, nu: np.ndarray, accepted: np.ndarray, rho: np.ndarray) -> None:
+    """Nielsen's (1999) rule, in place: after an accepted step lam *= max(1/3, 1 - (2 rho - 1)^3)
+    (rho = actual / predicted decrease) and nu = 2; after a rejected one lam *= nu, nu *= 2.
+    Steps that did about what the quadratic model predicted shrink the damping fast; in a curved
+    valley, where the plain /3, *4 rule alternates accepted and rejected steps and creeps, the
+    damping settles where steps are accepted."""
+    lam[accepted] = np.maximum(lam[accepted] * np.maximum(1 / 3, 1 - (2 * rho[accepted] - 1) ** 3), 1e-12)
+    nu[accepted] = 2.0
+    lam[~accepted] *= nu[~accepted]
+    nu[~accepted] *= 2.0
+
+
 def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float = 1e-10,
           xtol: float = 1e-9) -> tuple[np.ndarray, bool]:
-    """The final local solve on the full problem: Levenberg-Marquardt with the analytic Jacobian,
-    bound constraints by an active set (a parameter at a bound whose gradient points outwards is
-    held there) and the step projected onto the bounds. Returns (theta, converged).
+    """The final local solve: Levenberg-Marquardt with the analytic Jacobian, bound constraints by
+    an active set (a parameter at a bound whose gradient points outwards is held there), the step
+    projected onto the bounds and Nielsen's damping rule. Returns (theta, converged).
 
-    Converged: an accepted step lowered the cost by less than ``ftol`` relative or moved theta
-    by less than ``xtol`` relative (the tolerances of ``refine``), or no damping could lower the cost any more (a minimum to
-    rounding). About half the time of ``refine`` (scipy's trust-region reflective solver, whose
-    per-iteration overhead is larger than a Jacobian here) for the same optimum."""
+    Converged, at theta: the undamped Gauss-Newton step over the free parameters predicts a decrease
+    of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it by less
+    than that; or an accepted step moved no parameter by more than ``xtol`` relative; or no damping
+    lowers the cost any more (a minimum to rounding). A step that lowers the cost by little while
+    the damping is high is creeping along a valley, not converged; it goes on."""
     model = problem.model
     lo, hi = model.lower, model.upper
     theta = np.clip(np.asarray(theta0, float), lo, hi)
     r = problem.residuals(theta)
     cost = float(r @ r)
     p = theta.size
-    lam = 1e-5
+    lam, nu = np.array([1e-5]), np.array([2.0])
     fresh = False
     for _ in range(max_iter):
         if not fresh:
-            jac = problem.jacobian(theta)
-            a = jac.T @ jac
-            g = jac.T @ r  # descent direction of the cost is +g (r = u - u_hat)
+            rows = problem.jacobian_rows(theta)  # J^T, (p, N)
+            a = rows @ rows.T
+            g = rows @ r  # descent direction of the cost is +g (r = u - u_hat)
             fresh = True
-        free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
+            free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
+            af, gf = a[np.ix_(free, free)], g[free]
+            d = np.diag(af)
+            try:
+                gn = np.linalg.solve(af + np.diag(1e-12 * d.sum() * np.ones_like(d)), gf)
+            except np.linalg.LinAlgError:
+                return theta, False
+            if float(gf @ gn) <= ftol * cost:  # the full Gauss-Newton step's predicted decrease
+                return theta, True
         step = np.zeros(p)
-        af = a[np.ix_(free, free)]
-        d = np.diag(af)
         try:
-            step[free] = np.linalg.solve(af + np.diag(lam * d + 1e-12 * d.sum()), g[free])
+            step[free] = np.linalg.solve(af + np.diag(lam[0] * d + 1e-12 * d.sum()), gf)
         except np.linalg.LinAlgError:
             return theta, False
         trial = np.clip(theta + step, lo, hi)
+        dlt = trial - theta
+        predicted = 2 * g @ dlt - dlt @ a @ dlt
         r_new = problem.residuals(trial)
         c_new = float(r_new @ r_new)
-        if c_new < cost:
+        accepted = c_new < cost
+        rho = np.array([(cost - c_new) / predicted if predicted > 0 else 0.0])
+        small_damping = lam[0] <= 1e-3
+        _damping_update(lam, nu, np.array([accepted]), rho)
+        if accepted:
             rel = (cost - c_new) / cost
-            moved = np.abs(trial - theta) <= xtol * (np.abs(theta) + xtol)
+            moved = np.abs(dlt) <= xtol * (np.abs(theta) + xtol)
             theta, r, cost, fresh = trial, r_new, c_new, False
-            lam = max(lam / 3, 1e-12)
-            if rel < ftol or moved.all():
+            if (rel < ftol and small_damping) or moved.all():
                 return theta, True
-        else:
-            lam *= 4
-            if lam > 1e8:  # no damped step lowers the cost: a minimum, to rounding
-                return theta, True
+        elif lam[0] > 1e8:  # no damped step lowers the cost: a minimum, to rounding
+            return theta, True
     return theta, False
 
 
-def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int
-                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: int, ftol: float = SEARCH_FTOL,
+                              merge: float = MERGE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on several starts at once (one batched model evaluation per step), with
-    the steps projected onto the bounds; returns (thetas, costs, failed). A search stage, not a
-    final solve. A start whose damped normal equations cannot be solved (a singular or non-finite
-    Jacobian) is taken out of the search: it keeps its last point, its cost is set to inf and
-    ``failed`` marks it; the other starts go on."""
+    the steps projected onto the bounds and Nielsen's damping rule; returns (thetas, costs, failed).
+    A search stage, not a final solve: a start stops when a step lowers its cost by less than
+    ``ftol`` relative (it has found its basin; the final solve refines the best one) or no damping
+    lowers it, or when it comes within ``merge`` x (upper - lower) of a start of lower cost in every
+    parameter (the same basin: one start follows it). A start whose damped normal equations cannot be
+    solved (a singular or non-finite Jacobian) is taken out of the search: it keeps its last point,
+    its cost is set to inf and ``failed`` marks it; the other starts go on."""
     model = problem.model
     lo, hi = model.lower, model.upper
     theta = np.array(theta, float)
     r = problem.u - problem.predict(theta)
     cost = np.mean(r * r, axis=-1)
-    lam = np.full(theta.shape[0], 1e-3)
-    eye = np.eye(theta.shape[1])
+    n_starts, p = theta.shape
+    lam, nu = np.full(n_starts, 1e-3), np.full(n_starts, 2.0)
+    eye = np.eye(p)
     failed = ~np.isfinite(cost)
+    done = np.zeros(n_starts, bool)
     # J^T J and J^T r of each start, recomputed only where the point moved (a rejected step leaves
-    # theta, r and so both unchanged: about 40 % of the Jacobians are saved)
-    a_all = np.zeros((theta.shape[0], theta.shape[1], theta.shape[1]))
+    # theta, r and so both unchanged)
+    a_all = np.zeros((n_starts, p, p))
     g_all = np.zeros(theta.shape)
-    stale = np.ones(theta.shape[0], bool)
+    stale = np.ones(n_starts, bool)
     for _ in range(iterations):
-        live = ~failed
+        live = ~failed & ~done
         if not live.any():
             break
         redo = live & stale
         if redo.any():
-            jac = problem.jacobian(theta[redo])  # (P, N, p)
-            a_all[redo] = np.einsum("pni,pnj->pij", jac, jac)
-            g_all[redo] = np.einsum("pni,pn->pi", jac, r[redo])
+            rows = problem.jacobian_rows(theta[redo])  # J^T, (P, p, N)
+            a_all[redo] = rows @ np.swapaxes(rows, -1, -2)
+            g_all[redo] = (rows @ r[redo][..., None])[..., 0]
             stale[redo] = False
         a, g = a_all[live], g_all[live]
         damp = a * eye * lam[live, None, None] + eye * 1e-12 * np.trace(a, axis1=1, axis2=2)[:, None, None]
@@ -207,19 +248,48 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
                     ok[i] = False
         idx = np.flatnonzero(live)
         failed[idx[~ok]] = True
+        a, g, step = a[ok], g[ok], step[ok]
         idx = idx[ok]
         if idx.size == 0:
             break
-        trial = np.clip(theta[idx] + step[ok], lo, hi)
+        trial = np.clip(theta[idx] + step, lo, hi)
+        dlt = trial - theta[idx]
+        predicted = (2 * np.einsum("pi,pi->p", g, dlt) - np.einsum("pi,pij,pj->p", dlt, a, dlt)) / r.shape[-1]
         r_new = problem.u - problem.predict(trial)
         c_new = np.mean(r_new * r_new, axis=-1)
         better = c_new < cost[idx]
+        rho = np.where(predicted > 0, (cost[idx] - c_new) / np.where(predicted > 0, predicted, 1.0), 0.0)
+        rel = (cost[idx] - c_new) / cost[idx]
         b = idx[better]
         theta[b], r[b], cost[b] = trial[better], r_new[better], c_new[better]
         stale[b] = True
-        lam[idx] = np.where(better, lam[idx] / 3, lam[idx] * 4)
+        lam_i, nu_i = lam[idx], nu[idx]
+        _damping_update(lam_i, nu_i, better, rho)
+        lam[idx], nu[idx] = lam_i, nu_i
+        done[b[rel[better] < ftol]] = True
+        done[idx[~better & (lam_i > 1e8)]] = True
+        if merge > 0:
+            _merge_duplicates(theta, cost, ~failed & ~done, done, merge * (hi - lo))
     cost = np.where(failed, np.inf, cost)
     return theta, cost, failed
+
+
+def _merge_duplicates(theta: np.ndarray, cost: np.ndarray, live: np.ndarray, done: np.ndarray,
+                      tol: np.ndarray) -> None:
+    """Stop (mark done) every live start within ``tol`` (per parameter) of a live start of lower
+    cost: they are in the same basin, and one of them is enough to follow it."""
+    idx = np.flatnonzero(live)
+    if idx.size < 2:
+        return
+    idx = idx[np.argsort(cost[idx])]
+    t = theta[idx]
+    near = np.all(np.abs(t[:, None, :] - t[None, :, :]) <= tol, axis=-1).tolist()  # (L, L)
+    keep: list[int] = []
+    for a in range(idx.size):
+        if any(near[a][k] for k in keep):
+            done[idx[a]] = True
+        else:
+            keep.append(a)
 
 
 def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
@@ -240,4 +310,21 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     if failed.all():
         raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
                             "screened start (check the data for constant or non-finite signals)")
-    return solve(problem, thetas[int(np.argmin(costs))])
+    theta = thetas[int(np.argmin(costs))]
+    # the best start solved to convergence on the coarse problem, then on finer ones: each level
+    # starts next to its optimum, so the full-rate problem (the one whose cost is reported) needs
+    # only a few of its expensive Jacobians
+    for level in _levels(problem, q):
+        theta, _ = solve(coarse if level == q else problem.decimated(level), theta)
+    return solve(problem, theta)
+
+
+def _levels(problem: Problem, q: int) -> list[int]:
+    """Decimation factors of the intermediate solves, coarsest first: q, then q/2 while it is at
+    least 4 and the problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest
+    omega_nm)."""
+    out = []
+    while q >= 4 and problem.decimation_factor(q) == q:
+        out.append(q)
+        q //= 2
+    return out

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.fft as sfft  # the same pocketfft as scipy.fft (identical numbers), without importing scipy
 
 from pilotsim.errors import PilotsimError
-from pilotsim.models import PilotModel, rfft_omega
+from pilotsim.models import LinearEvaluator, PilotModel, rfft_omega
 from pilotsim.records import DataRecord
 
 
@@ -76,6 +76,8 @@ class Problem:
         self.n_evaluations = 0
         self.parent: Problem | None = None
         self.tau = self._drift_time(self.nw)
+        self.evaluator = LinearEvaluator(model, self.omega, self.spectra) if model.is_linear else None
+        self._memo: dict[str, tuple[bytes, np.ndarray]] = {}  # the last single theta's residuals and Jacobian
 
     @staticmethod
     def _drift_time(nw: int) -> np.ndarray:
@@ -116,6 +118,8 @@ class Problem:
         c.u = sfft.irfft(U, c.nfft)[c.start:c.n]
         c.u_var = float(np.var(c.u))
         c.tau = self._drift_time(c.nw)
+        c.evaluator = LinearEvaluator(self.model, c.omega, c.spectra) if self.model.is_linear else None
+        c._memo = {}
         c.parent = self
         return c
 
@@ -130,15 +134,9 @@ class Problem:
     def window(self) -> float:
         return self.nw / self.fs
 
-    def _to_time(self, spectrum: np.ndarray) -> np.ndarray:
+    def to_time(self, spectrum: np.ndarray) -> np.ndarray:
+        """The window's samples of the signal whose rfft (on this problem's grid) is ``spectrum``."""
         return sfft.irfft(spectrum, self.nfft, axis=-1)[..., self.start:self.n]
-
-    def _combine(self, responses: dict[str, np.ndarray], inputs: list[str]) -> np.ndarray:
-        """sum_k H_k U_k without the temporaries of Python's sum() (this is a hot path)."""
-        total = responses[inputs[0]] * self.spectra[inputs[0]]
-        for k in inputs[1:]:
-            total += responses[k] * self.spectra[k]
-        return total
 
     def predict(self, theta: np.ndarray) -> np.ndarray:
         """u_hat over the window for theta of shape (p,) or (P, p)."""
@@ -147,14 +145,14 @@ class Problem:
             return np.concatenate([self.predict(theta[i:i + _CHUNK]) for i in range(0, theta.shape[0], _CHUNK)])
         self.count_evaluations(1 if theta.ndim == 1 else theta.shape[0])
         model = self.model
+        if self.evaluator is not None:
+            return self.to_time(self.evaluator.spectrum(theta))
         resp = model.response(self.omega, theta)
-        if model.is_linear:
-            return self._to_time(self._combine(resp, model.inputs))
         # the non-LTI hook (pilotsim.models): u = f(g(tau) * visual + others)
         others = [k for k in model.inputs if k != "e"]
-        u = self._to_time(sum(resp[k] * self.spectra[k] for k in others)) if others else 0.0
+        u = self.to_time(sum(resp[k] * self.spectra[k] for k in others)) if others else 0.0
         if "e" in resp:
-            visual = self._to_time(resp["e"] * self.spectra["e"])
+            visual = self.to_time(resp["e"] * self.spectra["e"])
             if model.visual_gains:
                 visual = visual * model.visual_factor(self.tau, theta)
             u = u + visual
@@ -163,6 +161,14 @@ class Problem:
         return u
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta, float)
+        if theta.ndim == 1:  # the last one is remembered: a solver's final point is then reused by the statistics
+            key = theta.tobytes()
+            if self._memo.get("r", (None,))[0] != key:
+                r = self.u - self.predict(theta)
+                r.setflags(write=False)
+                self._memo["r"] = (key, r)
+            return self._memo["r"][1]
         return self.u - self.predict(theta)
 
     def cost(self, theta: np.ndarray) -> np.ndarray | float:
@@ -176,10 +182,24 @@ class Problem:
         theta = np.asarray(theta, float)
         if not self.model.is_linear:
             return self._jacobian_fd(theta)
+        return np.swapaxes(self.jacobian_rows(theta), -1, -2)
+
+    def jacobian_rows(self, theta: np.ndarray) -> np.ndarray:
+        """The Jacobian transposed, shape (p, N) (or (P, p, N)): each parameter's derivative of u_hat
+        over the window as a row (the layout in which J^T J is a fast matrix product)."""
+        theta = np.asarray(theta, float)
+        if not self.model.is_linear:
+            return np.swapaxes(self._jacobian_fd(theta), -1, -2)
+        if theta.ndim == 1:
+            key = theta.tobytes()
+            if self._memo.get("j", (None,))[0] != key:
+                self.count_evaluations(theta.size)
+                rows = self.to_time(self.evaluator.jacobian(theta))
+                rows.setflags(write=False)
+                self._memo["j"] = (key, rows)
+            return self._memo["j"][1]
         self.count_evaluations(theta.size)
-        jac = self.model.jacobian(self.omega, theta)
-        total = self._combine(jac, self.model.inputs)
-        return np.swapaxes(self._to_time(total), -1, -2)
+        return self.to_time(self.evaluator.jacobian(theta))
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
         """Central differences, for models with a drift or a saturation (not analytic there)."""
