@@ -37,7 +37,7 @@ from pilotsim.identify.sobol import scale, sobol_points
 _log = logging.getLogger(__name__)
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
-N_REFINE = 8  # screened points given a local solve on the coarse problem
+N_REFINE = 12  # screened points given a local search on the coarse problem
 SHORT_NFEV = 20  # iterations of that search; the best is then solved to convergence, coarse to fine
 SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
