@@ -56,9 +56,10 @@ def main() -> int:
         rows = list(s.rows())
     ok = True
     print("ratio = predicted std / sample std of the estimates; ratio MAD = predicted / (1.4826 median absolute "
-          "deviation), a spread that heavy tails do not inflate; p: Lilliefors")
+          "deviation), a spread that heavy tails do not inflate; p: Lilliefors; 1st = the first-order prediction "
+          "at the true parameters (std_first) / sample std")
     print(f"{'condition':9s} {'parameter':9s} {'predicted':>10s} {'observed':>10s} {'ratio':>6s}  {'ratio MAD':>9s} "
-          f"{'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
+          f"{'1st':>5s} {'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
     for c in CONDITIONS:
         for k, v in comparison[c].items():
             x = np.array([r["estimates"][k] for r in rows if r["condition"] == c])
@@ -66,12 +67,21 @@ def main() -> int:
             p = p_text(lilliefors(x)[1])
             inside = 1 / FACTOR <= v["ratio"] <= FACTOR
             ok &= inside
+            first = design.conditions[c].parameters[k].std_first / v["mc_std"]
             print(f"{c:9s} {k:9s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {v['ratio']:6.2f}{' ' if inside else '!'}"
-                  f" {v['predicted_std'] / mad:9.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
+                  f" {v['predicted_std'] / mad:9.2f} {first:5.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
                   f" {v['predicted_bias']:9.3g} {v['mc_bias']:9.3g}")
     ratios = np.array([v["ratio"] for c in CONDITIONS for v in comparison[c].values()])
+    misses = [f"{c} {k} {v['ratio']:.2f}" for c in CONDITIONS for k, v in comparison[c].items()
+              if not 1 / FACTOR <= v["ratio"] <= FACTOR]
     print(f"ratios predicted/observed: min {ratios.min():.2f}, median {np.median(ratios):.2f}, max {ratios.max():.2f}"
-          f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'}")
+          f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'} ({len(ratios) - len(misses)} of {len(ratios)}"
+          + (f"; misses: {', '.join(misses)})" if misses else ")"))
+    firsts = np.array([design.conditions[c].parameters[k].std_first / v["mc_std"] for c in CONDITIONS
+                       for k, v in comparison[c].items()])
+    n_first = int(np.sum((firsts >= 1 / FACTOR) & (firsts <= FACTOR)))
+    print(f"first-order ratios (std_first): min {firsts.min():.2f}, median {np.median(firsts):.2f}, max "
+          f"{firsts.max():.2f}; {n_first} of {firsts.size} within a factor {FACTOR}")
     pred_rank = sorted(CONDITIONS, key=lambda c: design.conditions[c].mean_rel_std_pct)
     mc_mean = {c: float(np.mean([100 * v["mc_std"] / abs(design.conditions[c].parameters[k].true)
                                  for k, v in comparison[c].items()])) for c in CONDITIONS}
