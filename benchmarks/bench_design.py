@@ -30,12 +30,15 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--realizations", type=int, default=100)
     ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--conditions", default=",".join(CONDITIONS),
+                    help="conditions to compare (default: the four of the target; e.g. R0.5,R1.0 as a held-out check)")
     args = ap.parse_args()
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
 
     from pilotsim.design import compare_with_store, design_conditions, predict_run
     from pilotsim.sweep import SweepConfig, run_sweep
 
-    config = SweepConfig(select=CONDITIONS, realizations=args.realizations, seed=args.seed)
+    config = SweepConfig(select=conditions, realizations=args.realizations, seed=args.seed)
     tmp = None
     if args.store:
         store = Path(args.store)
@@ -45,7 +48,7 @@ def main() -> int:
         store = Path(tmp.name) / "mc.sqlite"
         t0 = time.perf_counter()
         run_sweep(config, store, workers=args.workers or None)
-        print(f"Monte Carlo: fresh sweep of {', '.join(CONDITIONS)} x {args.realizations}, seed {args.seed}, "
+        print(f"Monte Carlo: fresh sweep of {', '.join(conditions)} x {args.realizations}, seed {args.seed}, "
               f"{time.perf_counter() - t0:.1f} s")
     design = design_conditions(config)
     comparison = compare_with_store(design, store)
@@ -60,7 +63,7 @@ def main() -> int:
           "at the true parameters (std_first) / sample std")
     print(f"{'condition':9s} {'parameter':9s} {'predicted':>10s} {'observed':>10s} {'ratio':>6s}  {'ratio MAD':>9s} "
           f"{'1st':>5s} {'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
-    for c in CONDITIONS:
+    for c in conditions:
         for k, v in comparison[c].items():
             x = np.array([r["estimates"][k] for r in rows if r["condition"] == c])
             mad = 1.4826 * np.median(np.abs(x - np.median(x)))
@@ -71,23 +74,23 @@ def main() -> int:
             print(f"{c:9s} {k:9s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {v['ratio']:6.2f}{' ' if inside else '!'}"
                   f" {v['predicted_std'] / mad:9.2f} {first:5.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
                   f" {v['predicted_bias']:9.3g} {v['mc_bias']:9.3g}")
-    ratios = np.array([v["ratio"] for c in CONDITIONS for v in comparison[c].values()])
-    misses = [f"{c} {k} {v['ratio']:.2f}" for c in CONDITIONS for k, v in comparison[c].items()
+    ratios = np.array([v["ratio"] for c in conditions for v in comparison[c].values()])
+    misses = [f"{c} {k} {v['ratio']:.2f}" for c in conditions for k, v in comparison[c].items()
               if not 1 / FACTOR <= v["ratio"] <= FACTOR]
     print(f"ratios predicted/observed: min {ratios.min():.2f}, median {np.median(ratios):.2f}, max {ratios.max():.2f}"
           f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'} ({len(ratios) - len(misses)} of {len(ratios)}"
           + (f"; misses: {', '.join(misses)})" if misses else ")"))
-    firsts = np.array([design.conditions[c].parameters[k].std_first / v["mc_std"] for c in CONDITIONS
+    firsts = np.array([design.conditions[c].parameters[k].std_first / v["mc_std"] for c in conditions
                        for k, v in comparison[c].items()])
     n_first = int(np.sum((firsts >= 1 / FACTOR) & (firsts <= FACTOR)))
     print(f"first-order ratios (std_first): min {firsts.min():.2f}, median {np.median(firsts):.2f}, max "
           f"{firsts.max():.2f}; {n_first} of {firsts.size} within a factor {FACTOR}")
-    pred_rank = sorted(CONDITIONS, key=lambda c: design.conditions[c].mean_rel_std_pct)
+    pred_rank = sorted(conditions, key=lambda c: design.conditions[c].mean_rel_std_pct)
     mc_mean = {c: float(np.mean([100 * v["mc_std"] / abs(design.conditions[c].parameters[k].true)
-                                 for k, v in comparison[c].items()])) for c in CONDITIONS}
-    mc_rank = sorted(CONDITIONS, key=lambda c: mc_mean[c])
+                                 for k, v in comparison[c].items()])) for c in conditions}
+    mc_rank = sorted(conditions, key=lambda c: mc_mean[c])
     print("mean relative std, %: " + ", ".join(f"{c} {design.conditions[c].mean_rel_std_pct:.2f} predicted / "
-                                              f"{mc_mean[c]:.2f} MC" for c in CONDITIONS))
+                                              f"{mc_mean[c]:.2f} MC" for c in conditions))
     print(f"ranking predicted: {', '.join(pred_rank)}; Monte Carlo: {', '.join(mc_rank)}; "
           f"same: {'yes' if pred_rank == mc_rank else 'NO'}")
     run = config.condition_run("MS")

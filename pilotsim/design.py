@@ -44,6 +44,11 @@ from pilotsim.records import json_safe
 
 COND_LIMIT = 1e8  # condition number of the scaled information matrix above which a condition is flagged
 REL_STD_LIMIT = 1.0  # a predicted std above 100 % of the true value: a linearised prediction means nothing
+# Below this share of its Gauss-Newton curvature kept in some direction at the pseudo-true point (the smallest
+# generalized eigenvalue of the expected Hessian against E[J^T J]) a prediction is marked uncertain
+# (docs/design.md: R1.0 keeps 0.74 and R0.5 0.46, where the spread is over-stated by up to 1.2x and 2x; MS,
+# R3.0, R10.0 and Rinf keep 0.87-0.97).
+CURVATURE_WARN = 0.8
 
 
 class ParameterPrediction(BaseModel):
@@ -71,6 +76,8 @@ class ConditionPrediction(BaseModel):
     remnant_gain: float
     second_order: bool  # the std and bias are those at the pseudo-true point (else first order at the truth)
     pseudo_true: dict[str, float] | None  # where E[J^T r] = 0: the estimates' limit for a long record
+    curvature_ratio: float | None  # smallest generalized eigenvalue of the expected Hessian against E[J^T J]
+    warning: str | None  # the prediction is uncertain (curvature_ratio < CURVATURE_WARN), why
     seconds: float
     definition: dict[str, Any] | None = None  # the condition's target, disturbance and run overrides
 
@@ -312,6 +319,7 @@ class PseudoTrue:
 
     theta: np.ndarray
     hessian: np.ndarray  # E of the full Hessian of (1/2) sum r^2 at theta_star
+    normal: np.ndarray  # E[J^T J] at theta_star (the Gauss-Newton part of the Hessian)
     score_covariance: np.ndarray  # Var(J^T r) at theta_star
     iterations: int
     converged: bool
@@ -344,8 +352,8 @@ def pseudo_true(loop: Expansion, theta0: np.ndarray, info0: np.ndarray, std0: np
         hz = hz + np.outer(-(fz_new - fz) - hz @ sz, sz) / (sz @ sz)  # Broyden: H s = -(F_new - F)
         fz = fz_new
     h = loop.hessian(theta, 1e-3 * std0)
-    return PseudoTrue(theta=theta, hessian=h, score_covariance=loop.score_covariance(theta), iterations=it,
-                      converged=converged)
+    return PseudoTrue(theta=theta, hessian=h, normal=loop.normal_matrix(theta),
+                      score_covariance=loop.score_covariance(theta), iterations=it, converged=converged)
 
 
 def predict_run(run, model=None, second_order: bool = True) -> ConditionPrediction:
@@ -395,6 +403,8 @@ def predict_run(run, model=None, second_order: bool = True) -> ConditionPredicti
     if reason is None and cond > COND_LIMIT:
         reason = f"the information matrix is nearly singular (condition number {cond:.3g} > {COND_LIMIT:g})"
     star = None
+    curvature = None
+    warning = None
     if reason is None and second_order and np.all(np.isfinite(std)) and np.all(std > 0):
         star = pseudo_true(mo.loop, theta, info, std)
         if not star.converged:
@@ -411,6 +421,14 @@ def predict_run(run, model=None, second_order: bool = True) -> ConditionPredicti
             else:
                 cov = hinv @ star.score_covariance @ hinv
                 bias = star.theta - theta
+                from scipy.linalg import eigh
+
+                curvature = float(eigh(star.hessian, star.normal, eigvals_only=True).min())
+                if curvature < CURVATURE_WARN:
+                    warning = (f"uncertain prediction: at the pseudo-true point the residual curvature removes "
+                               f"{100 * (1 - curvature):.0f} % of the cost's Gauss-Newton curvature in one direction "
+                               f"(more than {100 * (1 - CURVATURE_WARN):.0f} %); the std may be over-stated there, "
+                               "std_first is the first-order value")
                 std = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
     rel = std / np.abs(theta)
     if reason is None and np.nanmax(rel) > REL_STD_LIMIT:
@@ -426,6 +444,7 @@ def predict_run(run, model=None, second_order: bool = True) -> ConditionPredicti
                                target_variance=float(np.var(ft[-nw:]) * deg2),
                                disturbance_variance=float(np.var(fd[-nw:]) * deg2),
                                remnant_gain=gain, second_order=star is not None and reason is None,
+                               curvature_ratio=curvature, warning=warning,
                                pseudo_true=(model.as_dict(star.theta) if star is not None and star.converged else None),
                                seconds=time.perf_counter() - t0)
 
@@ -560,6 +579,8 @@ def design_text(design: Design, comparison: dict | None = None) -> str:
         if not pc.identifiable:
             lines.append(f"{c}: NOT reliably identifiable ({pc.reason}; condition number "
                          f"{pc.condition_number:.3g}); its numbers (marked ?) are not to be trusted")
+        elif pc.warning:
+            lines.append(f"{c}: {pc.warning}")
     if comparison:
         lines.append("")
         lines.append("prediction against the Monte-Carlo spread (ratio = predicted / observed std)")
