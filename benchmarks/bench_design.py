@@ -8,6 +8,13 @@ distribution, so a true ratio of 0.85 appears anywhere from about 0.75 to 0.97.
 
 Run: python benchmarks/bench_design.py [--store examples/paper-study.sqlite] [--seed S] [--realizations 100]
 Without --store a fresh sweep of the four conditions is run with --seed (default 1) into a temporary store.
+
+Decomposition (docs/design.md, "Where the first-order prediction fell short"):
+python benchmarks/bench_design.py --decompose MS --realizations 1000 --seed 500000 [--set remnant_ratio=0.4]
+simulates records with noise seeds S, S+1, ... and sets beside the prediction the spread of three estimates
+per record, all analysis tools only: the first-order linear term theta_0 + E[J^T J]^-1 J^T r at the truth,
+one Gauss-Newton step from the truth, and the converged least-squares fit started at the truth (which is
+what the fast estimator returns in these conditions: identical to 1e-5 over the 100 stored fits of each).
 """
 
 from __future__ import annotations
@@ -32,7 +39,11 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--conditions", default=",".join(CONDITIONS),
                     help="conditions to compare (default: the four of the target; e.g. R0.5,R1.0 as a held-out check)")
+    ap.add_argument("--decompose", metavar="CONDITION", help="the decomposition of the spread for one condition")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a run setting (--decompose)")
     args = ap.parse_args()
+    if args.decompose:
+        return decompose(args.decompose, args.realizations, args.seed, args.set)
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
 
     from pilotsim.design import compare_with_store, design_conditions, predict_run
@@ -104,6 +115,53 @@ def main() -> int:
     if tmp is not None:
         tmp.cleanup()
     return 0 if ok and pred_rank == mc_rank and min(times) < 1.0 else 1
+
+
+def decompose(condition: str, m: int, seed: int, settings: list[str]) -> int:
+    from scipy.optimize import least_squares
+
+    from pilotsim.design import moments, predict_run
+    from pilotsim.identify.problem import Problem
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model, simulate
+    from pilotsim.sweep import SweepConfig
+
+    run = SweepConfig(select=[condition]).condition_run(condition)
+    if settings:
+        run = run.model_copy(update={k: float(v) for k, v in (a.split("=", 1) for a in settings)})
+    model = build_model(run, parse_controlled_element(run.controlled_element))
+    th0 = model.vector(run.params)
+    pred = predict_run(run, model)
+    mo = moments(run, model)
+    rinv = np.linalg.inv(mo.r_det + mo.r_nn)
+    lin, gn1, conv = [], [], []
+    t0 = time.perf_counter()
+    for k in range(m):
+        prob = Problem(simulate(run.model_copy(update={"seed": seed + k})), model)
+        jac, res = prob.jacobian(th0), prob.residuals(th0)
+        g = jac.T @ res
+        lin.append(th0 + rinv @ g)
+        gn1.append(th0 + np.linalg.solve(jac.T @ jac, g))
+        conv.append(least_squares(prob.residuals, th0, jac=lambda t: -prob.jacobian(t), method="lm", xtol=1e-10,
+                                  ftol=1e-12).x)
+    lin, gn1, conv = map(np.array, (lin, gn1, conv))
+    print(f"{condition} {' '.join(settings)}: {m} records, noise seeds {seed}..{seed + m - 1}, "
+          f"{time.perf_counter() - t0:.0f} s; the sampling error of a ratio is about {1 / np.sqrt(2 * m):.3f}")
+    print("ratios: first-order prediction (std_first) / sample std of the linear term, of one Gauss-Newton step, "
+          "of the converged fit;  second-order prediction (std) / sample std and / 1.4826 MAD of the converged fit")
+    print(f"{'parameter':9s} {'linear':>7s} {'GN1':>7s} {'conv':>7s}   {'2nd/sd':>7s} {'2nd/MAD':>7s} {'kurt':>6s}"
+          f"   {'bias 1st':>9s} {'bias 2nd':>9s} {'bias conv':>9s}")
+    for i, k in enumerate(model.names):
+        p = pred.parameters[k]
+        x = conv[:, i]
+        sd = x.std(ddof=1)
+        mad = 1.4826 * np.median(np.abs(x - np.median(x)))
+        kurt = float(np.mean((x - x.mean()) ** 4) / x.var() ** 2 - 3)
+        print(f"{k:9s} {p.std_first / lin[:, i].std(ddof=1):7.3f} {p.std_first / gn1[:, i].std(ddof=1):7.3f} "
+              f"{p.std_first / sd:7.3f}   {p.std / sd:7.3f} {p.std / mad:7.3f} {kurt:6.2f}   {(rinv @ mo.m_an)[i]:9.3g} "
+              f"{p.bias:9.3g} {x.mean() - th0[i]:9.3g}")
+    print(f"curvature ratio {pred.curvature_ratio:.3f}" + (f"; {pred.warning}" if pred.warning else ""))
+    return 0
 
 
 if __name__ == "__main__":

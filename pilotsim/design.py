@@ -24,6 +24,14 @@ and (Gaussian remnant, Isserlis' theorem; sums over lags tau as sums over the fr
 J_d is the exact Jacobian of the noise-free run (the ``Problem`` of identify), Sigma_n the
 remnant's Toeplitz covariance, gamma_n its autocovariance, C_XY(tau) = E X_{t+tau} Y_t. K_n is set
 as simulate sets it (var(n)/var(u) = remnant_ratio over the window), with expected variances.
+
+That first-order sandwich at theta_0 is ``std_first``. The reported ``std`` and ``bias`` are those
+of the expansion at the pseudo-true point theta*, where E[J^T r] = 0 (the estimates' limit: output
+error in the loop is biased), with the full expected Hessian H* = -dE[J^T r]/dtheta there
+(:class:`Expansion`, :func:`pseudo_true`):
+
+    cov(theta_hat) = H*^{-1} Var(J^T r)(theta*) H*^{-1},    bias = theta* - theta_0
+
 See docs/design.md.
 """
 
@@ -270,10 +278,6 @@ class Expansion:
         A = sum(jac[i] * (self.S[i] * self.B)[None, :] for i in k)
         return A, C
 
-    def _sum(self, f: np.ndarray) -> np.ndarray:
-        """(1/L) sum over the full grid of a Hermitian product given on the half grid (last axis)."""
-        return np.real(f @ self.weights) / self.L
-
     def _gram(self, X: np.ndarray, Y: np.ndarray, f) -> np.ndarray:
         """(1/L) sum over the full grid of X_i f Y_j (rows: parameters; last axis: the half grid)."""
         return np.real((X * (f * self.weights)) @ Y.T) / self.L
@@ -283,16 +287,19 @@ class Expansion:
         self.evaluations += 1
         jd, rd = self.problem.jacobian(theta), self.problem.residuals(theta)
         A, C = self._spectra(theta)
-        return jd.T @ rd + self.nw * self._sum(A * np.conj(C)[None, :])
+        cw = C * self.weights  # Re(A conj C) without a complex temporary of A's size
+        return jd.T @ rd + self.nw * (A.real @ cw.real + A.imag @ cw.imag) / self.L
 
-    def hessian(self, theta: np.ndarray, step: np.ndarray) -> np.ndarray:
-        """E of the Hessian of (1/2) sum r^2: -d E[J^T r] / d theta, by central differences of ``step``."""
+    def hessian(self, theta: np.ndarray, step: np.ndarray, score: np.ndarray | None = None) -> np.ndarray:
+        """E of the Hessian of (1/2) sum r^2: -d E[J^T r] / d theta, by forward differences of ``step``
+        (``score``: E[J^T r] at theta, if already known)."""
         p = theta.size
+        f0 = self.score_mean(theta) if score is None else score
         h = np.zeros((p, p))
         for i in range(p):
             e = np.zeros(p)
             e[i] = step[i]
-            h[:, i] = -(self.score_mean(theta + e) - self.score_mean(theta - e)) / (2 * step[i])
+            h[:, i] = -(self.score_mean(theta + e) - f0) / step[i]
         return (h + h.T) / 2
 
     def normal_matrix(self, theta: np.ndarray) -> np.ndarray:
@@ -328,8 +335,8 @@ class PseudoTrue:
 def pseudo_true(loop: Expansion, theta0: np.ndarray, info0: np.ndarray, std0: np.ndarray,
                 max_iter: int = 30, tol: float = 1e-3) -> PseudoTrue:
     """Solve E[J^T r](theta) = 0 from theta_0 by Broyden's method (started from the expected normal matrix
-    at theta_0, in units of the first-order std), then the expected Hessian there (central differences of
-    E[J^T r], steps 1e-3 of the first-order std) and the score covariance. Converged: the last step below
+    at theta_0, in units of the first-order std), then the expected Hessian there (forward differences of
+    E[J^T r], steps 1e-5 of the first-order std: within 2e-4 of central ones) and the score covariance. Converged: the last step below
     ``tol`` first-order standard deviations in every parameter."""
     d = std0
     hz = info0 * np.outer(d, d)  # Hessian in z = theta / std0
@@ -348,10 +355,11 @@ def pseudo_true(loop: Expansion, theta0: np.ndarray, info0: np.ndarray, std0: np
         fz_new = loop.score_mean(theta) * d
         if np.max(np.abs(sz)) < tol:
             converged = True
+            fz = fz_new
             break
         hz = hz + np.outer(-(fz_new - fz) - hz @ sz, sz) / (sz @ sz)  # Broyden: H s = -(F_new - F)
         fz = fz_new
-    h = loop.hessian(theta, 1e-3 * std0)
+    h = loop.hessian(theta, 1e-5 * std0, fz / d if converged else None)
     return PseudoTrue(theta=theta, hessian=h, normal=loop.normal_matrix(theta),
                       score_covariance=loop.score_covariance(theta), iterations=it, converged=converged)
 
