@@ -263,3 +263,15 @@ def test_shipped_design_runs_as_a_sweep_config_and_beats_its_reference_in_predic
     assert opt.target_variance <= ref.target_variance and opt.disturbance_variance <= ref.disturbance_variance * (1 + 1e-9)
     assert opt.mean_rel_std_pct < 0.85 * ref.mean_rel_std_pct
     assert math.isfinite(opt.condition_number) and opt.identifiable
+
+
+def test_a_condition_whose_residual_curvature_dominates_is_marked_uncertain():
+    """R0.5 keeps 0.46 of its Gauss-Newton curvature in one direction (docs/design.md: its second-order
+    spread is over-stated up to 2x); MS keeps 0.93. The warning names the share and points to std_first."""
+    config = SweepConfig(select=["MS", "R0.5"])
+    ms, slow = (predict_run(config.condition_run(c)) for c in ("MS", "R0.5"))
+    assert ms.warning is None and 0.8 < ms.curvature_ratio <= 1.0
+    assert slow.identifiable and slow.curvature_ratio < 0.8 and "std_first" in slow.warning
+    result = CliRunner().invoke(cli, ["design", "--conditions", "MS,R0.5"])
+    assert result.exit_code == 0, result.output
+    assert "R0.5: uncertain prediction" in result.output and "MS: uncertain" not in result.output
