@@ -8,6 +8,13 @@ distribution, so a true ratio of 0.85 appears anywhere from about 0.75 to 0.97.
 
 Run: python benchmarks/bench_design.py [--store examples/paper-study.sqlite] [--seed S] [--realizations 100]
 Without --store a fresh sweep of the four conditions is run with --seed (default 1) into a temporary store.
+
+Decomposition (docs/design.md, "Where the first-order prediction fell short"):
+python benchmarks/bench_design.py --decompose MS --realizations 1000 --seed 500000 [--set remnant_ratio=0.4]
+simulates records with noise seeds S, S+1, ... and sets beside the prediction the spread of three estimates
+per record, all analysis tools only: the first-order linear term theta_0 + E[J^T J]^-1 J^T r at the truth,
+one Gauss-Newton step from the truth, and the converged least-squares fit started at the truth (which is
+what the fast estimator returns in these conditions: identical to 1e-5 over the 100 stored fits of each).
 """
 
 from __future__ import annotations
@@ -30,12 +37,19 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--realizations", type=int, default=100)
     ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--conditions", default=",".join(CONDITIONS),
+                    help="conditions to compare (default: the four of the target; e.g. R0.5,R1.0 as a held-out check)")
+    ap.add_argument("--decompose", metavar="CONDITION", help="the decomposition of the spread for one condition")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a run setting (--decompose)")
     args = ap.parse_args()
+    if args.decompose:
+        return decompose(args.decompose, args.realizations, args.seed, args.set)
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
 
     from pilotsim.design import compare_with_store, design_conditions, predict_run
     from pilotsim.sweep import SweepConfig, run_sweep
 
-    config = SweepConfig(select=CONDITIONS, realizations=args.realizations, seed=args.seed)
+    config = SweepConfig(select=conditions, realizations=args.realizations, seed=args.seed)
     tmp = None
     if args.store:
         store = Path(args.store)
@@ -45,7 +59,7 @@ def main() -> int:
         store = Path(tmp.name) / "mc.sqlite"
         t0 = time.perf_counter()
         run_sweep(config, store, workers=args.workers or None)
-        print(f"Monte Carlo: fresh sweep of {', '.join(CONDITIONS)} x {args.realizations}, seed {args.seed}, "
+        print(f"Monte Carlo: fresh sweep of {', '.join(conditions)} x {args.realizations}, seed {args.seed}, "
               f"{time.perf_counter() - t0:.1f} s")
     design = design_conditions(config)
     comparison = compare_with_store(design, store)
@@ -56,28 +70,38 @@ def main() -> int:
         rows = list(s.rows())
     ok = True
     print("ratio = predicted std / sample std of the estimates; ratio MAD = predicted / (1.4826 median absolute "
-          "deviation), a spread that heavy tails do not inflate; p: Lilliefors")
+          "deviation), a spread that heavy tails do not inflate; p: Lilliefors; 1st = the first-order prediction "
+          "at the true parameters (std_first) / sample std")
     print(f"{'condition':9s} {'parameter':9s} {'predicted':>10s} {'observed':>10s} {'ratio':>6s}  {'ratio MAD':>9s} "
-          f"{'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
-    for c in CONDITIONS:
+          f"{'1st':>5s} {'p':>8s} {'bias pred':>9s} {'bias MC':>9s}")
+    for c in conditions:
         for k, v in comparison[c].items():
             x = np.array([r["estimates"][k] for r in rows if r["condition"] == c])
             mad = 1.4826 * np.median(np.abs(x - np.median(x)))
             p = p_text(lilliefors(x)[1])
             inside = 1 / FACTOR <= v["ratio"] <= FACTOR
             ok &= inside
+            first = design.conditions[c].parameters[k].std_first / v["mc_std"]
             print(f"{c:9s} {k:9s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {v['ratio']:6.2f}{' ' if inside else '!'}"
-                  f" {v['predicted_std'] / mad:9.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
+                  f" {v['predicted_std'] / mad:9.2f} {first:5.2f} {p if isinstance(p, str) else format(p, '.3f'):>8s}"
                   f" {v['predicted_bias']:9.3g} {v['mc_bias']:9.3g}")
-    ratios = np.array([v["ratio"] for c in CONDITIONS for v in comparison[c].values()])
+    ratios = np.array([v["ratio"] for c in conditions for v in comparison[c].values()])
+    misses = [f"{c} {k} {v['ratio']:.2f}" for c in conditions for k, v in comparison[c].items()
+              if not 1 / FACTOR <= v["ratio"] <= FACTOR]
     print(f"ratios predicted/observed: min {ratios.min():.2f}, median {np.median(ratios):.2f}, max {ratios.max():.2f}"
-          f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'}")
-    pred_rank = sorted(CONDITIONS, key=lambda c: design.conditions[c].mean_rel_std_pct)
+          f"; all within a factor {FACTOR}: {'yes' if ok else 'NO'} ({len(ratios) - len(misses)} of {len(ratios)}"
+          + (f"; misses: {', '.join(misses)})" if misses else ")"))
+    firsts = np.array([design.conditions[c].parameters[k].std_first / v["mc_std"] for c in conditions
+                       for k, v in comparison[c].items()])
+    n_first = int(np.sum((firsts >= 1 / FACTOR) & (firsts <= FACTOR)))
+    print(f"first-order ratios (std_first): min {firsts.min():.2f}, median {np.median(firsts):.2f}, max "
+          f"{firsts.max():.2f}; {n_first} of {firsts.size} within a factor {FACTOR}")
+    pred_rank = sorted(conditions, key=lambda c: design.conditions[c].mean_rel_std_pct)
     mc_mean = {c: float(np.mean([100 * v["mc_std"] / abs(design.conditions[c].parameters[k].true)
-                                 for k, v in comparison[c].items()])) for c in CONDITIONS}
-    mc_rank = sorted(CONDITIONS, key=lambda c: mc_mean[c])
+                                 for k, v in comparison[c].items()])) for c in conditions}
+    mc_rank = sorted(conditions, key=lambda c: mc_mean[c])
     print("mean relative std, %: " + ", ".join(f"{c} {design.conditions[c].mean_rel_std_pct:.2f} predicted / "
-                                              f"{mc_mean[c]:.2f} MC" for c in CONDITIONS))
+                                              f"{mc_mean[c]:.2f} MC" for c in conditions))
     print(f"ranking predicted: {', '.join(pred_rank)}; Monte Carlo: {', '.join(mc_rank)}; "
           f"same: {'yes' if pred_rank == mc_rank else 'NO'}")
     run = config.condition_run("MS")
@@ -91,6 +115,53 @@ def main() -> int:
     if tmp is not None:
         tmp.cleanup()
     return 0 if ok and pred_rank == mc_rank and min(times) < 1.0 else 1
+
+
+def decompose(condition: str, m: int, seed: int, settings: list[str]) -> int:
+    from scipy.optimize import least_squares
+
+    from pilotsim.design import moments, predict_run
+    from pilotsim.identify.problem import Problem
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model, simulate
+    from pilotsim.sweep import SweepConfig
+
+    run = SweepConfig(select=[condition]).condition_run(condition)
+    if settings:
+        run = run.model_copy(update={k: float(v) for k, v in (a.split("=", 1) for a in settings)})
+    model = build_model(run, parse_controlled_element(run.controlled_element))
+    th0 = model.vector(run.params)
+    pred = predict_run(run, model)
+    mo = moments(run, model)
+    rinv = np.linalg.inv(mo.r_det + mo.r_nn)
+    lin, gn1, conv = [], [], []
+    t0 = time.perf_counter()
+    for k in range(m):
+        prob = Problem(simulate(run.model_copy(update={"seed": seed + k})), model)
+        jac, res = prob.jacobian(th0), prob.residuals(th0)
+        g = jac.T @ res
+        lin.append(th0 + rinv @ g)
+        gn1.append(th0 + np.linalg.solve(jac.T @ jac, g))
+        conv.append(least_squares(prob.residuals, th0, jac=lambda t: -prob.jacobian(t), method="lm", xtol=1e-10,
+                                  ftol=1e-12).x)
+    lin, gn1, conv = map(np.array, (lin, gn1, conv))
+    print(f"{condition} {' '.join(settings)}: {m} records, noise seeds {seed}..{seed + m - 1}, "
+          f"{time.perf_counter() - t0:.0f} s; the sampling error of a ratio is about {1 / np.sqrt(2 * m):.3f}")
+    print("ratios: first-order prediction (std_first) / sample std of the linear term, of one Gauss-Newton step, "
+          "of the converged fit;  second-order prediction (std) / sample std and / 1.4826 MAD of the converged fit")
+    print(f"{'parameter':9s} {'linear':>7s} {'GN1':>7s} {'conv':>7s}   {'2nd/sd':>7s} {'2nd/MAD':>7s} {'kurt':>6s}"
+          f"   {'bias 1st':>9s} {'bias 2nd':>9s} {'bias conv':>9s}")
+    for i, k in enumerate(model.names):
+        p = pred.parameters[k]
+        x = conv[:, i]
+        sd = x.std(ddof=1)
+        mad = 1.4826 * np.median(np.abs(x - np.median(x)))
+        kurt = float(np.mean((x - x.mean()) ** 4) / x.var() ** 2 - 3)
+        print(f"{k:9s} {p.std_first / lin[:, i].std(ddof=1):7.3f} {p.std_first / gn1[:, i].std(ddof=1):7.3f} "
+              f"{p.std_first / sd:7.3f}   {p.std / sd:7.3f} {p.std / mad:7.3f} {kurt:6.2f}   {(rinv @ mo.m_an)[i]:9.3g} "
+              f"{p.bias:9.3g} {x.mean() - th0[i]:9.3g}")
+    print(f"curvature ratio {pred.curvature_ratio:.3f}" + (f"; {pred.warning}" if pred.warning else ""))
+    return 0
 
 
 if __name__ == "__main__":

@@ -24,6 +24,14 @@ and (Gaussian remnant, Isserlis' theorem; sums over lags tau as sums over the fr
 J_d is the exact Jacobian of the noise-free run (the ``Problem`` of identify), Sigma_n the
 remnant's Toeplitz covariance, gamma_n its autocovariance, C_XY(tau) = E X_{t+tau} Y_t. K_n is set
 as simulate sets it (var(n)/var(u) = remnant_ratio over the window), with expected variances.
+
+That first-order sandwich at theta_0 is ``std_first``. The reported ``std`` and ``bias`` are those
+of the expansion at the pseudo-true point theta*, where E[J^T r] = 0 (the estimates' limit: output
+error in the loop is biased), with the full expected Hessian H* = -dE[J^T r]/dtheta there
+(:class:`Expansion`, :func:`pseudo_true`):
+
+    cov(theta_hat) = H*^{-1} Var(J^T r)(theta*) H*^{-1},    bias = theta* - theta_0
+
 See docs/design.md.
 """
 
@@ -32,6 +40,7 @@ from __future__ import annotations
 import math
 import re
 import time
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -43,6 +52,11 @@ from pilotsim.records import json_safe
 
 COND_LIMIT = 1e8  # condition number of the scaled information matrix above which a condition is flagged
 REL_STD_LIMIT = 1.0  # a predicted std above 100 % of the true value: a linearised prediction means nothing
+# Below this share of its Gauss-Newton curvature kept in some direction at the pseudo-true point (the smallest
+# generalized eigenvalue of the expected Hessian against E[J^T J]) a prediction is marked uncertain
+# (docs/design.md: R1.0 keeps 0.74 and R0.5 0.46, where the spread is over-stated by up to 1.2x and 2x; MS,
+# R3.0, R10.0 and Rinf keep 0.87-0.97).
+CURVATURE_WARN = 0.8
 
 
 class ParameterPrediction(BaseModel):
@@ -51,7 +65,8 @@ class ParameterPrediction(BaseModel):
     std: float
     std_pct: float
     std_white: float  # the white-residual Cramer-Rao bound, for comparison
-    bias: float  # first-order bias of output error in the closed loop
+    std_first: float  # the first-order sandwich at the true parameters (what ``--optimize`` searches with)
+    bias: float  # predicted bias: pseudo-true minus true (first order where the second-order step is not made)
     bias_pct: float
 
 
@@ -67,6 +82,10 @@ class ConditionPrediction(BaseModel):
     target_variance: float  # deg^2 over the measurement window
     disturbance_variance: float  # deg^2 over the measurement window
     remnant_gain: float
+    second_order: bool  # the std and bias are those at the pseudo-true point (else first order at the truth)
+    pseudo_true: dict[str, float] | None  # where E[J^T r] = 0: the estimates' limit for a long record
+    curvature_ratio: float | None  # smallest generalized eigenvalue of the expected Hessian against E[J^T J]
+    warning: str | None  # the prediction is uncertain (curvature_ratio < CURVATURE_WARN), why
     seconds: float
     definition: dict[str, Any] | None = None  # the condition's target, disturbance and run overrides
 
@@ -101,8 +120,29 @@ def _toeplitz_quadratic(jac: np.ndarray, fs: float, spectrum: Callable[[np.ndarr
     return np.real((np.conj(JF) * (spectrum(rfft_omega(L, fs)) * weights)[:, None]).T @ JF) / L
 
 
-def predict_run(run, model=None) -> ConditionPrediction:
-    """The predicted covariance of output-error estimates for one RunConfig (true parameters: run.params)."""
+@dataclass
+class Moments:
+    """The expected moments of one condition's output-error problem at the true parameters (see the
+    module docstring): R = r_det + r_nn, Q = q_det + q_nn, the bias numerator m_an, and what they were
+    computed from. A public record so that analysis (benchmarks/bench_design.py) needs no private names."""
+
+    theta: np.ndarray
+    names: list[str]
+    r_det: np.ndarray  # J_d^T J_d
+    r_nn: np.ndarray  # N C_AA(0)
+    q_det: np.ndarray  # J_d^T Sigma_n J_d
+    q_nn: np.ndarray  # N sum_tau [C_AA gamma_n + C_An C_nA]
+    m_an: np.ndarray  # N C_An(0)
+    var_n: float  # var(n) per sample
+    gain: float  # K_n
+    ft: np.ndarray
+    fd: np.ndarray
+    nw: int
+    loop: "Expansion"  # E[g], E[J^T J] and Var(g) at any theta (for the pseudo-true expansion)
+
+
+def moments(run, model=None) -> Moments:
+    """The moments of output error at the true parameters (run.params) for one RunConfig."""
     from pilotsim.forcing import create
     from pilotsim.identify.problem import Problem
     from pilotsim.models import fft_length, rfft_omega
@@ -110,7 +150,6 @@ def predict_run(run, model=None) -> ConditionPrediction:
     from pilotsim.records import DataRecord
     from pilotsim.simulate import REMNANT_ORDER, analytic_spectrum, build_model, forcing_context, simulate_loop
 
-    t0 = time.perf_counter()
     ce = parse_controlled_element(run.controlled_element)
     model = model or build_model(run, ce)
     if not model.is_linear:
@@ -180,6 +219,167 @@ def predict_run(run, model=None) -> ConditionPrediction:
     q_nn = nw * (np.real((A * (phi_n * full)) @ np.conj(A).T) + np.real((A * (np.conj(B) ** 2 * full)) @ A.T)) / nfft
     m_an = nw * np.real((A * np.conj(B)[None, :] * full).sum(axis=1)) / nfft
 
+    s2 = float(_spectrum_sum(phi_n, nfft))  # var(n)
+    loop = Expansion(problem, model, run.stick_gain, ce, gain, run.remnant_time_constant, theta)
+    return Moments(theta=theta, names=list(model.names), r_det=r_det, r_nn=r_nn, q_det=q_det, q_nn=q_nn,
+                   m_an=m_an, var_n=s2, gain=gain, ft=ft, fd=fd, nw=nw, loop=loop)
+
+
+class Expansion:
+    """The output-error score g(theta) = J(theta)^T r(theta) over the window, for data generated by the loop
+    at theta_0, as a function of the estimator's theta: its expectation over the remnant, the expected
+    normal matrix and its covariance (docs/design.md, "The pseudo-true point").
+
+    With the data u = u_d + u_n, e, x likewise (d: noise-free run; n: driven by the remnant w, unit white
+    per sample), at any theta the residual and the regressors split into a deterministic and a remnant part:
+
+        r = r_d(theta) + C(theta) w,   C = [S_u - sum_k H_k(theta) S_k] B     (C = B at theta_0)
+        J = J_d(theta) + A(theta) w,   A_i = sum_k dH_k(theta)/dtheta_i S_k B
+
+    (S_k: remnant -> input k of the loop at theta_0, S_u: remnant -> u.) Then, w Gaussian:
+
+        E g  = J_d^T r_d + N C_AC(0)
+        Var g = sum_s K_s K_s^T + N sum_tau [C_AA(tau) C_CC(tau) + C_AC(tau) C_CA(tau)]
+                K_s = sum_t (J_d,t c_{t-s} + r_d,t a_{t-s})  (the part linear in w)
+
+    all evaluated on one zero-padded FFT grid of the window (length L >= 2N).
+    """
+
+    def __init__(self, problem, model, stick_gain: float, ce, gain: float, t_n: float, theta0: np.ndarray) -> None:
+        from pilotsim.simulate import REMNANT_ORDER
+
+        self.problem, self.model = problem, model
+        self.nw, self.fs = problem.nw, problem.fs
+        self.L = sfft.next_fast_len(2 * self.nw, real=True)
+        from pilotsim.models import rfft_omega
+
+        self.omega = rfft_omega(self.L, self.fs)
+        om = self.omega
+        resp = model.response(om, theta0)
+        zero = np.zeros(om.shape, complex)
+        r = ce.inverse_response(om)
+        d = r - stick_gain * (resp.get("x", zero) - resp.get("e", zero))
+        self.B = gain / (1 + t_n * 1j * om) ** REMNANT_ORDER
+        sx = stick_gain / d
+        self.S = {"e": -sx, "x": sx, "ft": zero}  # remnant -> the model's inputs
+        self.su = r / d  # remnant -> u
+        w = np.full(om.size, 2.0)
+        w[0] = 1.0
+        if self.L % 2 == 0:
+            w[-1] = 1.0
+        self.weights = w  # the half grid as the full (Hermitian) grid
+        self.evaluations = 0
+
+    def _spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        resp = self.model.response(self.omega, theta)
+        jac = self.model.jacobian(self.omega, theta)
+        k = self.model.inputs
+        C = (self.su - sum(resp[i] * self.S[i] for i in k)) * self.B
+        A = sum(jac[i] * (self.S[i] * self.B)[None, :] for i in k)
+        return A, C
+
+    def _gram(self, X: np.ndarray, Y: np.ndarray, f) -> np.ndarray:
+        """(1/L) sum over the full grid of X_i f Y_j (rows: parameters; last axis: the half grid)."""
+        return np.real((X * (f * self.weights)) @ Y.T) / self.L
+
+    def score_mean(self, theta: np.ndarray) -> np.ndarray:
+        """E[J^T r] at theta (zero at the pseudo-true point)."""
+        self.evaluations += 1
+        jd, rd = self.problem.jacobian(theta), self.problem.residuals(theta)
+        A, C = self._spectra(theta)
+        cw = C * self.weights  # Re(A conj C) without a complex temporary of A's size
+        return jd.T @ rd + self.nw * (A.real @ cw.real + A.imag @ cw.imag) / self.L
+
+    def hessian(self, theta: np.ndarray, step: np.ndarray, score: np.ndarray | None = None) -> np.ndarray:
+        """E of the Hessian of (1/2) sum r^2: -d E[J^T r] / d theta, by forward differences of ``step``
+        (``score``: E[J^T r] at theta, if already known)."""
+        p = theta.size
+        f0 = self.score_mean(theta) if score is None else score
+        h = np.zeros((p, p))
+        for i in range(p):
+            e = np.zeros(p)
+            e[i] = step[i]
+            h[:, i] = -(self.score_mean(theta + e) - f0) / step[i]
+        return (h + h.T) / 2
+
+    def normal_matrix(self, theta: np.ndarray) -> np.ndarray:
+        """E[J^T J] at theta (the Gauss-Newton part of the Hessian)."""
+        jd = self.problem.jacobian(theta)
+        A, _ = self._spectra(theta)
+        return jd.T @ jd + self.nw * self._gram(A, np.conj(A), 1.0)
+
+    def score_covariance(self, theta: np.ndarray) -> np.ndarray:
+        """Var(J^T r) at theta."""
+        jd, rd = self.problem.jacobian(theta), self.problem.residuals(theta)
+        A, C = self._spectra(theta)
+        JF = sfft.rfft(jd, self.L, axis=0).T  # (p, L/2+1)
+        RF = sfft.rfft(rd, self.L)
+        K = JF * np.conj(C)[None, :] + RF[None, :] * np.conj(A)
+        lin = self._gram(K, np.conj(K), 1.0)
+        quad = self.nw * (self._gram(A, np.conj(A), np.abs(C) ** 2) + self._gram(A, A, np.conj(C) ** 2))
+        return lin + quad
+
+
+@dataclass
+class PseudoTrue:
+    """The expansion point of the prediction: theta_star with E[J^T r](theta_star) = 0, and the sandwich there."""
+
+    theta: np.ndarray
+    hessian: np.ndarray  # E of the full Hessian of (1/2) sum r^2 at theta_star
+    normal: np.ndarray  # E[J^T J] at theta_star (the Gauss-Newton part of the Hessian)
+    score_covariance: np.ndarray  # Var(J^T r) at theta_star
+    iterations: int
+    converged: bool
+
+
+def pseudo_true(loop: Expansion, theta0: np.ndarray, info0: np.ndarray, std0: np.ndarray,
+                max_iter: int = 30, tol: float = 1e-3) -> PseudoTrue:
+    """Solve E[J^T r](theta) = 0 from theta_0 by Broyden's method (started from the expected normal matrix
+    at theta_0, in units of the first-order std), then the expected Hessian there (forward differences of
+    E[J^T r], steps 1e-5 of the first-order std: within 2e-4 of central ones) and the score covariance. Converged: the last step below
+    ``tol`` first-order standard deviations in every parameter."""
+    d = std0
+    hz = info0 * np.outer(d, d)  # Hessian in z = theta / std0
+    theta = theta0.copy()
+    fz = loop.score_mean(theta) * d
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        try:
+            sz = np.linalg.solve(hz, fz)
+        except np.linalg.LinAlgError:
+            break
+        if not np.all(np.isfinite(sz)):
+            break
+        theta = theta + sz * d
+        fz_new = loop.score_mean(theta) * d
+        if np.max(np.abs(sz)) < tol:
+            converged = True
+            fz = fz_new
+            break
+        hz = hz + np.outer(-(fz_new - fz) - hz @ sz, sz) / (sz @ sz)  # Broyden: H s = -(F_new - F)
+        fz = fz_new
+    h = loop.hessian(theta, 1e-5 * std0, fz / d if converged else None)
+    return PseudoTrue(theta=theta, hessian=h, normal=loop.normal_matrix(theta),
+                      score_covariance=loop.score_covariance(theta), iterations=it, converged=converged)
+
+
+def predict_run(run, model=None, second_order: bool = True) -> ConditionPrediction:
+    """The predicted covariance of output-error estimates for one RunConfig (true parameters: run.params).
+
+    ``second_order`` (default): the sandwich at the pseudo-true point with the full expected Hessian (see
+    :class:`Expansion`); else the first-order sandwich at theta_0 (about 10x faster; ``--optimize`` searches
+    with it). Where the condition is flagged as not identifiable, the first-order numbers are given.
+    """
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model
+
+    t0 = time.perf_counter()
+    model = model or build_model(run, parse_controlled_element(run.controlled_element))
+    mo = moments(run, model)
+    theta, ft, fd, nw, gain = mo.theta, mo.ft, mo.fd, mo.nw, mo.gain
+    p = theta.size
+    r_det, r_nn, q_det, q_nn, m_an = mo.r_det, mo.r_nn, mo.q_det, mo.q_nn, mo.m_an
     info = r_det + r_nn
     q = q_det + q_nn
     scale = np.sqrt(np.diag(info))
@@ -200,22 +400,50 @@ def predict_run(run, model=None) -> ConditionPrediction:
         inv = np.linalg.pinv(info)
         cov = inv @ q @ inv
         bias = inv @ m_an
-        s2 = float(_spectrum_sum(phi_n, nfft))  # var(n)
-        white = np.sqrt(np.maximum(np.diag(np.linalg.pinv(r_det)) * s2, 0))
+        white = np.sqrt(np.maximum(np.diag(np.linalg.pinv(r_det)) * mo.var_n, 0))
         reason = None
     std = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
-    rel = std / np.abs(theta)
+    std_first = std
     resp_inputs = set(model.inputs)
     if reason is None and {"e", "x"} <= resp_inputs and float(np.var(ft[-nw:])) == 0.0:
         reason = ("the target is zero, so e = -x: the visual and motion channels see the same signal and only "
                   "their sum is identifiable")
     if reason is None and cond > COND_LIMIT:
         reason = f"the information matrix is nearly singular (condition number {cond:.3g} > {COND_LIMIT:g})"
+    star = None
+    curvature = None
+    warning = None
+    if reason is None and second_order and np.all(np.isfinite(std)) and np.all(std > 0):
+        star = pseudo_true(mo.loop, theta, info, std)
+        if not star.converged:
+            reason = (f"the pseudo-true parameters (where the expected score vanishes) were not found in "
+                      f"{star.iterations} steps: the estimator's expected cost has no minimum near the truth")
+        else:
+            try:
+                hinv = np.linalg.inv(star.hessian)
+            except np.linalg.LinAlgError:
+                hinv = None
+            ev = np.linalg.eigvalsh(star.hessian / np.outer(scale, scale))
+            if hinv is None or ev.min() <= 0:
+                reason = "the expected cost is not convex at the pseudo-true parameters (its Hessian is not positive definite)"
+            else:
+                cov = hinv @ star.score_covariance @ hinv
+                bias = star.theta - theta
+                from scipy.linalg import eigh
+
+                curvature = float(eigh(star.hessian, star.normal, eigvals_only=True).min())
+                if curvature < CURVATURE_WARN:
+                    warning = (f"uncertain prediction: at the pseudo-true point the residual curvature removes "
+                               f"{100 * (1 - curvature):.0f} % of the cost's Gauss-Newton curvature in one direction "
+                               f"(more than {100 * (1 - CURVATURE_WARN):.0f} %); the std may be over-stated there, "
+                               "std_first is the first-order value")
+                std = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
+    rel = std / np.abs(theta)
     if reason is None and np.nanmax(rel) > REL_STD_LIMIT:
         worst = names[int(np.nanargmax(rel))]
         reason = f"the predicted std of {worst} is {100 * np.nanmax(rel):.0f} % of its value: not identifiable"
     params = {k: ParameterPrediction(true=float(theta[i]), std=float(std[i]), std_pct=float(100 * rel[i]),
-                                     std_white=float(white[i]), bias=float(bias[i]),
+                                     std_white=float(white[i]), std_first=float(std_first[i]), bias=float(bias[i]),
                                      bias_pct=float(100 * bias[i] / abs(theta[i])))
               for i, k in enumerate(names)}
     deg2 = (180 / math.pi) ** 2
@@ -223,7 +451,10 @@ def predict_run(run, model=None) -> ConditionPrediction:
                                mean_rel_std_pct=float(100 * np.mean(rel)),
                                target_variance=float(np.var(ft[-nw:]) * deg2),
                                disturbance_variance=float(np.var(fd[-nw:]) * deg2),
-                               remnant_gain=gain, seconds=time.perf_counter() - t0)
+                               remnant_gain=gain, second_order=star is not None and reason is None,
+                               curvature_ratio=curvature, warning=warning,
+                               pseudo_true=(model.as_dict(star.theta) if star is not None and star.converged else None),
+                               seconds=time.perf_counter() - t0)
 
 
 def design_conditions(config, names: list[str] | None = None,
@@ -356,6 +587,8 @@ def design_text(design: Design, comparison: dict | None = None) -> str:
         if not pc.identifiable:
             lines.append(f"{c}: NOT reliably identifiable ({pc.reason}; condition number "
                          f"{pc.condition_number:.3g}); its numbers (marked ?) are not to be trusted")
+        elif pc.warning:
+            lines.append(f"{c}: {pc.warning}")
     if comparison:
         lines.append("")
         lines.append("prediction against the Monte-Carlo spread (ratio = predicted / observed std)")
@@ -622,7 +855,7 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
 
     def predict_cond(cond_name: str, cond) -> ConditionPrediction:
         run = config.condition_run(cond_name) if cond is None else _run_of(config, cond)
-        return predict_run(run, model_obj)
+        return predict_run(run, model_obj, second_order=False)
 
     # Reference: the paper condition with the lowest predicted criterion unless named.
     reference = reference or table.get("reference")
@@ -665,7 +898,7 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
         state["n"] += 1
         cond = _with_values(start_cond, varies, values_of(z))
         try:
-            pred = predict_run(_run_of(config, cond), model_obj)
+            pred = predict_run(_run_of(config, cond), model_obj, second_order=False)
         except PilotsimError:
             return penalty  # a rule of the forcing functions (or the loop) refuses this design
         over = min(1e6, max(pred.target_variance / max(ref_pred.target_variance, 1e-300),
