@@ -55,7 +55,7 @@ class Parameter:
 
 
 def _phasor(phase: np.ndarray) -> np.ndarray:
-    out = np.empty(np.shape(phase), complex)
+    out = np.empty(np.shape(phase), np.result_type(phase.dtype, np.complex64))
     out.real = np.cos(phase)
     out.imag = -np.sin(phase)
     return out
@@ -479,12 +479,15 @@ class LinearEvaluator:
     The same numbers as ``sum_k response(omega, theta)[k] * spectra[k]`` and ``jacobian`` combined
     the same way, to rounding (tests check both)."""
 
-    def __init__(self, model: "PilotModel", omega: np.ndarray, spectra: Mapping[str, np.ndarray]) -> None:
+    def __init__(self, model: "PilotModel", omega: np.ndarray, spectra: Mapping[str, np.ndarray],
+                 dtype: type = np.float64) -> None:
         if not model.is_linear:
             raise PilotsimError(f"model {model.name!r} is not linear time-invariant: no LinearEvaluator")
         self.model = model
-        self.omega = np.asarray(omega, float)
-        self.s = 1j * self.omega
+        self.dtype = np.dtype(dtype)  # float64, or float32 for a search that needs no more than 1e-6
+        self._complex = np.result_type(self.dtype, np.complex64)
+        self.omega = np.asarray(omega, float).astype(self.dtype)
+        self.s = (1j * self.omega).astype(self._complex)
         self._om2 = self.omega * self.omega
         self.n_params = len(model.parameters)
         idx = model.index
@@ -492,7 +495,8 @@ class LinearEvaluator:
         for ch in model.channels:
             fixed = ch.sign * np.asarray(spectra[ch.input], complex)
             if ch.sensor:
-                fixed = fixed * sensor_response(ch.sensor, self.s)
+                fixed = fixed * sensor_response(ch.sensor, 1j * np.asarray(omega, float))
+            fixed = fixed.astype(self._complex)
             self._parts.append((idx[ch.gain], idx[ch.delay], idx[ch.lead] if ch.lead else None,
                                 idx[ch.lag] if ch.lag else None, idx[ch.lowpass] if ch.lowpass else None, fixed))
         self._w, self._z = idx[model.nm[0]], idx[model.nm[1]]
@@ -504,7 +508,7 @@ class LinearEvaluator:
             nb = -(-m // _BLOCK)
             if (abs(self.omega[-1] - d * (m - 1)) <= 1e-9 * abs(self.omega[-1])
                     and abs(self.omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(self.omega[m // 2])):
-                self._grid = (d * np.arange(_BLOCK), d * _BLOCK * np.arange(nb))
+                self._grid = ((d * np.arange(_BLOCK)).astype(self.dtype), (d * _BLOCK * np.arange(nb)).astype(self.dtype))
 
     def _delay(self, tau: np.ndarray) -> np.ndarray:
         """e^{-j omega tau} for tau of shape (..., 1) (``delay_response``)."""
@@ -522,7 +526,7 @@ class LinearEvaluator:
         im = (2 * z * w) * self.omega
         mag2 = re * re
         mag2 += im * im
-        inv = np.empty(mag2.shape, complex)
+        inv = np.empty(mag2.shape, self._complex)
         np.divide(re, mag2, out=inv.real)
         np.divide(im, mag2, out=inv.imag)
         np.negative(inv.imag, out=inv.imag)
@@ -543,7 +547,7 @@ class LinearEvaluator:
         """The output's basis spectra for fixed delays, lags and neuromuscular parameters, in the
         channels' order: per channel H_nm x base (the output per unit gain) and, with a lead, the
         same times s (the output per unit gain x lead). U_hat = sum_ch K (b_ch + T_L b_ch s)."""
-        theta = np.asarray(theta, float)
+        theta = np.asarray(theta, float).astype(self.dtype, copy=False)
         inv, w, _ = self._inverse_den(theta)
         hnm = inv
         hnm *= w * w
@@ -558,7 +562,7 @@ class LinearEvaluator:
 
     def spectrum(self, theta: np.ndarray) -> np.ndarray:
         """U_hat(j omega), shape theta.shape[:-1] + omega.shape."""
-        theta = np.asarray(theta, float)
+        theta = np.asarray(theta, float).astype(self.dtype, copy=False)
         total = None
         for part in self._parts:
             gi, _, li, _, _, _ = part
@@ -582,11 +586,11 @@ class LinearEvaluator:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         """d U_hat / d theta, shape theta.shape[:-1] + (n_params,) + omega.shape."""
-        theta = np.asarray(theta, float)
+        theta = np.asarray(theta, float).astype(self.dtype, copy=False)
         s = self.s
         inv, w, z = self._inverse_den(theta)
         hnm = inv * (w * w)
-        out = np.empty(theta.shape[:-1] + (self.n_params,) + self.omega.shape, complex)
+        out = np.empty(theta.shape[:-1] + (self.n_params,) + self.omega.shape, self._complex)
         written: set[int] = set()
 
         def put(row: int, value: np.ndarray) -> None:

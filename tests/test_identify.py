@@ -242,3 +242,77 @@ def test_fft_lengths_are_scipys():
         assert next_fast_len(n) == scipy.fft.next_fast_len(n), n
         assert next_fast_len(n, real=True) == scipy.fft.next_fast_len(n, real=True), n
         assert fft_length(n) == models_fft_length(n), n
+
+
+def test_single_precision_search_problem_matches_double(pool_problem):
+    """Problem.single() (the fast search's) evaluates the same model to single precision: predictions
+    and Jacobian rows within 1e-5 of the double problem's largest value (float32 carries ~1e-7;
+    an FFT of 2250 points and a few products lose about two digits more), evaluations counted on
+    the full-rate problem."""
+    coarse = pool_problem.decimated(8)
+    single = coarse.single()
+    assert single.u.dtype == np.float32 and single.single() is single
+    m = pool_problem.model
+    thetas = np.stack([m.nominal, m.nominal * 1.1, m.nominal * 0.8])
+    p64, p32 = coarse.predict(thetas), single.predict(thetas)
+    assert p32.dtype == np.float32
+    np.testing.assert_allclose(p32, p64, rtol=0, atol=1e-5 * np.abs(p64).max())
+    j64, j32 = coarse.jacobian_rows(thetas), single.jacobian_rows(thetas)
+    for i in range(len(m.names)):
+        np.testing.assert_allclose(j32[:, i], j64[:, i], rtol=0, atol=1e-5 * np.abs(j64[:, i]).max())
+    before = pool_problem.n_evaluations
+    single.predict(m.nominal)
+    assert pool_problem.n_evaluations == before + 1
+
+
+def test_search_starts_in_one_basin_merge(pool_problem):
+    """Two starts a hair apart follow one basin: the batched search stops the worse one and ends
+    where a single start ends (same cost to the search's own single-precision rounding)."""
+    from pilotsim.identify.fast import batch_levenberg_marquardt
+
+    s = pool_problem.decimated(8).single()
+    m = s.model
+    start = m.nominal * np.array([1.2, 0.8, 1.2, 1.1, 0.9, 1.1, 1.2])
+    twin = start * (1 + 1e-4)
+    n0 = pool_problem.n_evaluations
+    both, cost2, _ = batch_levenberg_marquardt(s, np.array([start, twin]), 20)
+    n_both = pool_problem.n_evaluations - n0
+    alone, cost1, _ = batch_levenberg_marquardt(s, start[None], 20)
+    n_alone = pool_problem.n_evaluations - n0 - n_both
+    assert min(cost2) == pytest.approx(cost1[0], rel=1e-5)
+    # without merging the pair would cost twice one start; the twin stops after its first step
+    assert n_both < 1.5 * n_alone, (n_both, n_alone)
+
+
+PAPER_STUDY_HARD = [("R0.5", 25), ("R0.5", 31), ("R0.5", 96), ("R1.0", 31)]
+
+
+@pytest.mark.parametrize("condition, realization", PAPER_STUDY_HARD)
+def test_fast_search_finds_the_best_basin_on_hard_paper_study_records(condition, realization):
+    """Records of the paper study (examples/paper-study.sqlite; same seeds, same data) on which the
+    estimator before 2026-12-15 (8 starts x 12 steps) stopped in a worse basin: a second tau_m
+    basin or K_pm = 0, 0.3-3 % above the cost of a solve started at the true parameters (R0.5 25:
+    the stored fit itself is below that). Independent truth: the truth-started solve and the
+    stored cost; the fast fit must be at or below both (1e-6 relative: two converged solves of one
+    optimum differ by ~1e-10)."""
+    from pathlib import Path
+
+    from pilotsim.identify.fast import fit_fast, solve
+    from pilotsim.store import Store
+    from pilotsim.sweep import SweepConfig, seeds_for
+
+    with Store.open(Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite") as st:
+        config = SweepConfig.from_store(st.meta("config"))
+        stored = {(r["condition"], r["realization"]): r["cost"] for r in st.rows()}[(condition, realization)]
+    run = config.check()[condition]
+    noise_seed, est_seed = seeds_for(config.seed, realization)
+    record = simulate(run.model_copy(update={"seed": noise_seed}))
+    m = get_model(run.model)
+    problem = Problem(record, m)
+    theta, ok = fit_fast(problem, est_seed)
+    truth = Problem(record, m)
+    t_theta, _ = solve(truth, m.nominal)
+    cost = float(problem.cost(theta))
+    assert ok
+    assert cost <= float(truth.cost(t_theta)) * (1 + 1e-6)
+    assert cost <= stored * (1 + 1e-6)

@@ -78,7 +78,10 @@ def _coefficients_to_theta(model, theta, coef, layout) -> np.ndarray:
 
 def _least_squares(a: np.ndarray, u: np.ndarray) -> np.ndarray:
     """min |u - c A| for each block row A (P, q, N): batched normal equations on columns scaled to
-    unit norm; a block whose normal matrix is singular or ill-conditioned (1e12) is solved by SVD."""
+    unit norm (in double precision); a block whose normal matrix is singular or ill-conditioned
+    (1e12) is solved by SVD."""
+    a = np.asarray(a, float)
+    u = np.asarray(u, float)
     norm = np.sqrt(np.einsum("pqn,pqn->pq", a, a))
     norm[norm == 0] = 1.0
     an = a / norm[..., None]
@@ -302,9 +305,10 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     if q != DECIMATE:
         _log.info("fast: the record allows decimation by %d only (not %d); the search runs at fs/%d", q, DECIMATE, q)
     coarse = problem.decimated(q)
-    candidates = screen(coarse, seed)
+    search = coarse.single()  # screening and search in single precision; every solve in double
+    candidates = screen(search, seed)
     starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
-    thetas, costs, failed = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV)
+    thetas, costs, failed = batch_levenberg_marquardt(search, starts, SHORT_NFEV)
     if failed.any():
         _log.info("fast: %d of %d starts dropped (singular or non-finite Jacobian)", int(failed.sum()), failed.size)
     if failed.all():

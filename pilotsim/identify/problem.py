@@ -123,6 +123,22 @@ class Problem:
         c.parent = self
         return c
 
+    def single(self) -> "Problem":
+        """The same problem in single precision (float32 signals, complex64 spectra): about 1.5 times
+        faster to evaluate, cost and derivatives to about 1e-6 relative. For a search stage that
+        only has to find the right basin; never for a solve whose optimum is reported. Linear
+        models only (others: this problem itself)."""
+        if self.evaluator is None or self.evaluator.dtype == np.float32:
+            return self
+        c = object.__new__(Problem)
+        c.__dict__.update(self.__dict__)
+        c.spectra = {k: v.astype(np.complex64) for k, v in self.spectra.items()}
+        c.u = self.u.astype(np.float32)
+        c.evaluator = LinearEvaluator(self.model, self.omega, self.spectra, dtype=np.float32)
+        c._memo = {}
+        c.parent = self.parent if self.parent is not None else self
+        return c
+
     def count_evaluations(self, k: int) -> None:
         """Add k model evaluations to the count reported in the fit (on the full-rate problem)."""
         target = self.parent if self.parent is not None else self
