@@ -27,7 +27,7 @@ target) leave one equation per frequency for two unknowns: no estimate, a statem
 Uncertainty. The remnant in the pilot equation at a neighbouring non-excited bin j (two on each
 side) is N_j = U_j - H_1 I1_j - H_2 I2_j, with the estimates at the line. Those residuals also hold
 the estimate's own error times the inputs, E|r_j|^2 = P_N + I_j^H C I_j (C: the estimate's
-covariance), which is removed by a few fixed-point steps. The remnant power P_N at each line
+covariance), which is removed by solving that linear relation for P_N. The remnant power P_N at each line
 propagates linearly (the estimate is conditioned on the measured inputs) into
 var_floor(H) = sum_k |dH/dT_u,k|^2 var(T_u,k), the derivatives by finite differences.
 ``snr_db`` = 10 log10(|H|^2 / var_floor(H)), so that 10^(-snr_db/20) is the relative standard
@@ -287,6 +287,21 @@ def _neighbour_residuals(segs, lines: Lines, inputs, H: np.ndarray) -> list[tupl
     return out
 
 
+def remnant_power(raw: np.ndarray, inputs: Sequence[np.ndarray], covariance) -> np.ndarray:
+    """P_N per line from the neighbours' mean squared residuals ``raw``: E raw_l = P_N,l + mean_j
+    I_j^H C_l I_j, with the estimate's covariance C = ``covariance(P_N)`` linear in P_N. Solves
+    (1 + G) P_N = raw, G_lk = mean_j I_j^H C_l(e_k) I_j; a power that comes out below a hundredth of
+    its raw value (noise in raw) is held there."""
+    K = raw.size
+    G = np.zeros((K, K))
+    for k in range(K):
+        C = covariance(np.eye(K)[k])
+        G[:, k] = [np.mean(np.real(np.einsum("cj,cd,dj->j", inp.conj(), C[:, :, i], inp)))
+                   for i, inp in enumerate(inputs)]
+    pn = np.linalg.solve(np.eye(K) + G, raw)
+    return np.maximum(pn, 0.01 * raw)
+
+
 def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | None = None,
              periods: int | None = None, labels: Sequence[str] | None = None) -> dict[str, Any]:
     """Estimates of each channel of ``model``'s layout at the forcing lines, averaged over all
@@ -348,15 +363,12 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
         return np.einsum("k,pkcl,pkdl->cdl", v, D, D.conj())
 
     # The neighbours' residuals hold the estimate's own error too: E|r_j|^2 = P_N + I_j^H C I_j.
-    # Remove that part (a few fixed-point steps; at least a tenth of the raw power is kept).
+    # C is linear in the powers P_N at all lines, so raw = (1 + G) P_N, solved exactly (a fixed-point
+    # iteration diverges where G > 1: at the lowest lines the estimate's error times the remnant-driven
+    # inputs there is several times the remnant itself).
     res = _neighbour_residuals(segs, lines, inputs, H)
     raw = np.array([np.mean(r2) for r2, _ in res])
-    pn = raw.copy()
-    for _ in range(6):
-        C = covariance(pn)
-        bias = np.array([np.mean(np.real(np.einsum("cj,cd,dj->j", inp.conj(), C[:, :, i], inp)))
-                         for i, (_, inp) in enumerate(res)])
-        pn = np.maximum(raw - bias, 0.1 * raw)
+    pn = remnant_power(raw, [inp for _, inp in res], covariance)
     var_h = np.real(np.einsum("ccl->cl", covariance(pn)))
     spread = None
     if M >= 2:
