@@ -101,40 +101,175 @@ def part1b() -> None:
     print()
 
 
+LEVELS = (1, 5, 20, 80)  # averages of M records studied in part 2b (plus M = N, all of them)
+BOUND_MAG, BOUND_PH = 0.05, 3.0  # the issue's 5 % and 3 deg
+
+
+def _rel(hhat: np.ndarray, c0: np.ndarray) -> np.ndarray:
+    """hhat/c0 - 1: its real part is the relative magnitude error and its imaginary part the phase
+    error in rad, to first order."""
+    return hhat / c0 - 1
+
+
+def _within(hhat: np.ndarray, c0: np.ndarray) -> np.ndarray:
+    return (np.abs(np.abs(hhat) / np.abs(c0) - 1) <= BOUND_MAG) & (np.abs(np.degrees(np.angle(hhat / c0))) <= BOUND_PH)
+
+
+def _p_within(sig: np.ndarray) -> np.ndarray:
+    """P(within 5 % and 3 deg) of a circular complex Gaussian relative error of complex std sig
+    (each component sig/sqrt(2)), to first order."""
+    from scipy.stats import norm
+
+    c = np.maximum(sig, 1e-300) / np.sqrt(2)
+    return (2 * norm.cdf(BOUND_MAG / c) - 1) * (2 * norm.cdf(np.radians(BOUND_PH) / c) - 1)
+
+
 def part2(n_real: int) -> None:
-    print(f"## 2. Default 20 % remnant, {n_real} realizations (pool2011, MS)\n")
+    """The 20-record average against remnant-free (the issue's test), then with n_real realizations:
+    how the error of an M-average shrinks with M, the z-scores error / reported std, the M that 5 %
+    and 3 deg would need, and the single-record spread against the bound set by the remnant."""
     m = get_model("pool2011")
     clean = estimate([simulate_config({"remnant_ratio": 0})], m)["channels"]
     recs = [simulate_config({"seed": s}) for s in range(n_real)]
     singles = [estimate([r], m)["channels"] for r in recs]
-    avg = estimate(recs, m)["channels"]
-    for n in ("H_pv", "H_pm"):
+    m0 = min(20, n_real)
+    groups: dict[int, list[dict]] = {1: singles}
+    for M in sorted({*LEVELS[1:], n_real}):
+        if 2 <= M <= n_real and (M == n_real or n_real // M >= 2):
+            groups[M] = [estimate(recs[g * M:(g + 1) * M], m)["channels"] for g in range(n_real // M)]
+    first = groups[m0][0] if m0 in groups else estimate(recs[:m0], m)["channels"]
+    chans = ("H_pv", "H_pm")
+    print(f"## 2. Default 20 % remnant, {m0} realizations (pool2011, MS; seeds 0-{m0 - 1})\n")
+    sets = {}
+    for n in chans:
         c0 = h(clean[n])
         hs = np.array([h(s[n]) for s in singles])
         emp = np.sqrt(np.sum(np.abs(hs - hs.mean(0)) ** 2, 0) / (len(hs) - 1))
         rep = np.sqrt(np.mean(np.array([s[n]["std"] for s in singles]) ** 2, 0))
-        ha = h(avg[n])
-        snr = np.array(avg[n]["snr_db"])
+        ha = h(first[n])
+        snr = np.array(first[n]["snr_db"])
         mag = 100 * (np.abs(ha) / np.abs(c0) - 1)
         ph = np.degrees(np.angle(ha / c0))
+        sig = np.array(first[n]["std"]) / np.abs(c0)
         print(f"### {n}\n")
-        print(f"| omega rad/s | line | SNR of the average, dB | mag error % | phase error deg | within 5 %/3 deg | "
-              f"reported std (1 record) / spread of {n_real} | reported std of the average x sqrt({n_real}) / spread |")
+        print(f"| omega rad/s | line | SNR of the {m0}-average, dB | its relative std | mag error % | phase error deg | "
+              f"within 5 %/3 deg | reported std (1 record) / spread of {n_real} records |")
         print("|---|---|---|---|---|---|---|---|")
         for i, w in enumerate(clean[n]["omega"]):
-            ok = abs(mag[i]) <= 5 and abs(ph[i]) <= 3
-            print(f"| {w:.3f} | {clean[n]['forcing'][i]} | {snr[i]:.1f} | {mag[i]:+.1f} | {ph[i]:+.1f} | "
-                  f"{'yes' if ok else 'no'} | {rep[i] / emp[i]:.2f} | {avg[n]['std'][i] * np.sqrt(n_real) / emp[i]:.2f} |")
+            ok = abs(mag[i]) <= 100 * BOUND_MAG and abs(ph[i]) <= BOUND_PH
+            print(f"| {w:.3f} | {clean[n]['forcing'][i]} | {snr[i]:.1f} | {sig[i]:.3f} | {mag[i]:+.1f} | {ph[i]:+.1f} | "
+                  f"{'yes' if ok else 'no'} | {rep[i] / emp[i]:.2f} |")
         hi = snr > 10
-        within = (np.abs(mag) <= 5) & (np.abs(ph) <= 3)
+        sets[n] = hi
+        within = _within(ha, c0)
         ratio = rep / emp
         print(f"\n- lines with SNR > 10 dB: {hi.sum()} of {snr.size}; of those within 5 % and 3 deg of remnant-free: "
               f"{(within & hi).sum()}")
-        rel = 10 ** (-snr / 20)
-        print(f"- the average's relative standard error 10^(-SNR/20) at those lines: median {np.median(rel[hi]):.3f}")
-        print(f"- reported/empirical spread (one record): median {np.median(ratio):.2f}, range {ratio.min():.2f} to "
-              f"{ratio.max():.2f}; within a factor 1.5 at {np.sum((ratio < 1.5) & (ratio > 1 / 1.5))} of {ratio.size} "
-              "lines\n")
+        print(f"- the {m0}-average's relative standard error 10^(-SNR/20) at those lines: median "
+              f"{np.median(10 ** (-snr[hi] / 20)):.3f}, range {np.min(10 ** (-snr[hi] / 20)):.3f} to "
+              f"{np.max(10 ** (-snr[hi] / 20)):.3f}")
+        print(f"- reported/empirical spread (one record, {n_real} records): median {np.median(ratio):.2f}, range "
+              f"{ratio.min():.2f} to {ratio.max():.2f}; within a factor 1.5 at "
+              f"{np.sum((ratio < 1.5) & (ratio > 1 / 1.5))} of {ratio.size} lines\n")
+    if n_real < 40:
+        print(f"(part 2b needs --realizations 40 or more)\n")
+        return
+    part2b(clean, groups, sets, n_real)
+    part2c(recs, clean, singles)
+
+
+def part2b(clean: dict, groups: dict[int, list[dict]], sets: dict[str, np.ndarray], n_real: int) -> None:
+    print(f"## 2b. {n_real} realizations: is the average unbiased and noise-limited?\n")
+    print("Disjoint averages of M records (seeds in blocks of M) against the remnant-free estimates, at the "
+          "lines with SNR > 10 dB in part 2. rel. error: |H_M/H_0 - 1|, rms over the averages, median and worst "
+          "line; x sqrt(M): constant if the error shrinks like 1/sqrt(M). z = (H_M/H_0 - 1) / (s/|H_0|/sqrt(2)) per "
+          "component (re: magnitude, im: phase), with s the reported std of the average (`std`: the spread of its "
+          "records for M >= 2, the remnant floor for M = 1) and with `std_floor`; N(0,1) gives mean 0 and rms 1 "
+          "(for `std` at M >= 2 a t-distribution with M-1 dof, rms sqrt((M-1)/(M-3))).\n")
+    for n in chans_of(clean):
+        c0 = h(clean[n])
+        sel = sets[n]
+        print(f"### {n}\n")
+        print("| M | averages | rel. error rms, median line | worst line | median x sqrt(M) | worst x sqrt(M) | "
+              "z re mean / rms | z im mean / rms | z (std_floor) re mean / rms | z (std_floor) im mean / rms | "
+              "averages with every line within 5 %/3 deg |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for M, gs in groups.items():
+            d = np.array([_rel(h(g[n]), c0) for g in gs])[:, sel]
+            s = np.array([g[n]["std"] for g in gs])[:, sel] / np.abs(c0[sel])
+            sf = np.array([g[n]["std_floor"] for g in gs])[:, sel] / np.abs(c0[sel])
+            rms = np.sqrt(np.mean(np.abs(d) ** 2, 0))
+            z, zf = d / (s / np.sqrt(2)), d / (sf / np.sqrt(2))
+            allin = sum(bool(np.all(_within(h(g[n])[sel], c0[sel]))) for g in gs)
+
+            def mr(q):
+                return f"{np.mean(q):+.2f} / {np.sqrt(np.mean(q ** 2)):.2f}"
+
+            print(f"| {M} | {len(gs)} | {np.median(rms):.3f} | {rms.max():.3f} | {np.median(rms) * np.sqrt(M):.2f} | "
+                  f"{rms.max() * np.sqrt(M):.2f} | {mr(z.real)} | {mr(z.imag)} | {mr(zf.real)} | {mr(zf.imag)} | "
+                  f"{allin} of {len(gs)} |")
+        full = groups[n_real][0] if n_real in groups else None
+        if full is not None:
+            d = _rel(h(full[n]), c0)
+            s = np.array(full[n]["std"]) / np.abs(c0)
+            zz = np.abs(d) / s
+            print(f"\n- the {n_real}-average (all records), every line: relative error median {np.median(np.abs(d)):.3f}, "
+                  f"worst {np.abs(d).max():.3f} (at {clean[n]['omega'][int(np.argmax(np.abs(d)))]:.3f} rad/s); its own "
+                  f"relative std median {np.median(s):.3f}, worst {s.max():.3f}; |error|/std median {np.median(zz):.2f}, "
+                  f"worst {zz.max():.2f}")
+            # M needed, from the single-record-equivalent spread sqrt(N) * std_floor of the N-average
+            sig1 = np.array(full[n]["std_floor"]) * np.sqrt(n_real) / np.abs(c0)
+            s1 = sig1[sel]
+            need = {}
+            for label, cond in (("1 sigma (each component's std) within 5 %/3 deg at every line",
+                                 lambda sg: np.all(sg / np.sqrt(2) <= min(BOUND_MAG, np.radians(BOUND_PH)))),
+                                ("each line within with probability 0.95",
+                                 lambda sg: np.all(_p_within(sg) >= 0.95)),
+                                ("every line within at once with probability 0.95 (lines independent)",
+                                 lambda sg: np.prod(_p_within(sg)) >= 0.95)):
+                M = 1
+                while not cond(s1 / np.sqrt(M)):
+                    M += 1
+                need[label] = M
+            worst = clean[n]["omega"][int(np.flatnonzero(sel)[np.argmax(s1)])]
+            print(f"- single-record relative std sqrt({n_real}) x std_floor of the {n_real}-average at the SNR > 10 dB "
+                  f"lines: median {np.median(s1):.2f}, worst {s1.max():.2f} (at {worst:.3f} rad/s)")
+            for label, M in need.items():
+                print(f"- records to average for {label}: M = {M}")
+        print()
+
+
+def chans_of(clean: dict) -> tuple[str, ...]:
+    return tuple(clean)
+
+
+def part2c(recs: list, clean: dict, singles: list[dict]) -> None:
+    """At a target line, with H_pv + H_pm known from the disturbance, u = H_pv ft - (H_pv + H_pm) x + n,
+    so no estimate from that line can beat std(H_pv) = sqrt(E|N_k|^2)/|FT_k| (N: the remnant's DFT,
+    read from the simulation here, never by the estimator)."""
+    print("## 2c. Efficiency: the single-record spread at the target lines against the remnant's bound\n")
+    print("With H_pv + H_pm known exactly, u = H_pv ft - (H_pv + H_pm) x + n at a target line, so H_pv = "
+          "(U + (H_pv + H_pm) X - N)/FT: no per-line estimate can have a smaller spread than sqrt(E|N|^2)/|FT| "
+          "(N, the remnant's DFT at the line, from the simulation). Ratio of the empirical spread of the "
+          "single-record estimates to that bound:\n")
+    nw = recs[0].window_samples()
+    ln = find_lines(recs[0], nw, None, "bound")
+    tl = np.flatnonzero(ln.forcing == "ft")
+    pn = np.zeros(tl.size)
+    for r in recs:
+        s = segment_spectra(r, nw, ln, ("n", "ft"))[0]
+        pn += np.abs(s["n"][ln.bins[tl]]) ** 2 / len(recs)
+        ft = s["ft"][ln.bins[tl]]
+    bound = np.sqrt(pn) / np.abs(ft)
+    print("| omega rad/s | " + " | ".join(f"{n}: spread / bound" for n in clean) + " |")
+    print("|---|" + "---|" * len(clean))
+    rows = {}
+    for n in clean:
+        hs = np.array([h(s[n]) for s in singles])[:, tl]
+        rows[n] = np.sqrt(np.sum(np.abs(hs - hs.mean(0)) ** 2, 0) / (len(hs) - 1)) / bound
+    for i, k in enumerate(tl):
+        print(f"| {ln.omega[k]:.3f} | " + " | ".join(f"{rows[n][i]:.2f}" for n in clean) + " |")
+    print()
 
 
 def part3(figdir: Path | None) -> None:
@@ -206,17 +341,27 @@ def part4() -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="5 realizations instead of 20")
+    ap.add_argument("--realizations", type=int, default=20, metavar="N",
+                    help="remnant realizations in part 2 (default 20; 40 or more adds the convergence study)")
+    ap.add_argument("--part", action="append", choices=("1", "1b", "2", "3", "4"),
+                    help="run only these parts (repeatable; default all)")
     ap.add_argument("--figures", action="store_true", help="write docs/figures/frf_ae4320_*.png")
     a = ap.parse_args()
     figdir = None
     if a.figures:
         figdir = ROOT / "docs" / "figures"
         figdir.mkdir(exist_ok=True)
-    part1()
-    part1b()
-    part2(5 if a.quick else 20)
-    part3(figdir)
-    part4()
+    parts = set(a.part or ("1", "1b", "2", "3", "4"))
+    if "1" in parts:
+        part1()
+    if "1b" in parts:
+        part1b()
+    if "2" in parts:
+        part2(5 if a.quick else a.realizations)
+    if "3" in parts:
+        part3(figdir)
+    if "4" in parts:
+        part4()
     return 0
 
 
