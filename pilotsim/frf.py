@@ -87,6 +87,7 @@ class ChannelEstimate(BaseModel):
     std_floor: list[float]
     std_spread: list[float] | None
     forcing: list[Literal["ft", "fd"]]
+    remnant_power: list[float] | None = None  # P_N: the remnant's |DFT|^2 per segment at each line (u units^2)
     model: dict[str, list[float]] | None = None  # fitted model at omega: re, im
 
 
@@ -383,7 +384,7 @@ def estimate(records: Sequence[DataRecord], model: PilotModel, window: float | N
         channels[name] = dict(input=inp, omega=lines.omega.tolist(), re=h.real.tolist(), im=h.imag.tolist(),
                               std=(spread[c] if spread is not None else floor).tolist(), snr_db=snr.tolist(),
                               std_floor=floor.tolist(), std_spread=None if spread is None else spread[c].tolist(),
-                              forcing=lines.forcing.tolist())
+                              forcing=lines.forcing.tolist(), remnant_power=pn.tolist())
     return {**base, "channels": channels, "statement": None}
 
 

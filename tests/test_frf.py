@@ -11,7 +11,7 @@ from scipy.optimize import brentq
 from conftest import assert_one_error, shared_data
 from pilotsim.cli import cli
 from pilotsim.errors import PilotsimError
-from pilotsim.frf import estimate, frf_records, interpolate_complex, line_bins, model_channels
+from pilotsim.frf import estimate, frf_records, interpolate_complex, line_bins, model_channels, remnant_power
 from pilotsim.io import read_record, write_record
 from pilotsim.models import get_model
 from pilotsim.plant import parse_controlled_element
@@ -118,6 +118,44 @@ def test_reported_std_matches_the_spread_across_realizations():
     # the SNR is the estimate's: 10^(-SNR/20) is its relative standard error
     snr = np.array(ests[0]["snr_db"])
     np.testing.assert_allclose(10 ** (-snr / 20), np.array(ests[0]["std"]) / np.abs(hs[0]), rtol=1e-9)
+
+
+def test_remnant_power_inverts_the_residual_relation_where_a_fixed_point_diverges():
+    """remnant_power solves raw_l = P_l + mean_j I_j^H C_l(P) I_j for P, C linear in P: the P used to
+    build raw is recovered to rounding, also with G_00 = 6 (a fixed-point iteration P <- raw - G P
+    diverges there; it was the old method and overstated the lowest lines' std 3x)."""
+    rng = np.random.default_rng(7)
+    K = 3
+    A = rng.standard_normal((K, 2, 2, K)) + 1j * rng.standard_normal((K, 2, 2, K))
+    A = np.einsum("kcel,kdel->kcdl", A, A.conj())  # Hermitian PSD per (k, l): C_l = sum_k P_k A_k,l
+    inputs = [rng.standard_normal((2, 4)) + 1j * rng.standard_normal((2, 4)) for _ in range(K)]
+
+    def covariance(pn):
+        return np.einsum("k,kcdl->cdl", pn, A)
+
+    def excess(pn, l):
+        return np.mean(np.real(np.einsum("cj,cd,dj->j", inputs[l].conj(), covariance(pn)[:, :, l], inputs[l])))
+
+    g00 = excess(np.eye(K)[0], 0)
+    A *= 6.0 / g00  # the line's own term six times its remnant, as at pool2011's lowest line
+    truth = np.array([2.0, 0.5, 1.3])
+    raw = truth + np.array([excess(truth, l) for l in range(K)])
+    np.testing.assert_allclose(remnant_power(raw, inputs, covariance), truth, rtol=1e-10)
+
+
+def test_reported_std_matches_the_spread_at_every_line_of_two_channels():
+    """pool2011 (MS, default 20 % remnant and run-in), one record each: the std from the neighbouring
+    bins' remnant vs the spread of 40 realizations, within the issue's factor 1.5 at every line of
+    H_pv and H_pm (40 draws: the spread is known to about 12 %; before the exact remnant-power solve
+    the two lowest lines were off by 3.3 and 1.9)."""
+    m = get_model("pool2011")
+    ests = [estimate([simulate_config({"seed": 1000 + s})], m)["channels"] for s in range(40)]
+    for name in ("H_pv", "H_pm"):
+        hs = np.array([_h(c[name]) for c in ests])
+        emp = np.sqrt(np.sum(np.abs(hs - hs.mean(0)) ** 2, axis=0) / (len(hs) - 1))
+        rep = np.sqrt(np.mean(np.array([c[name]["std"] for c in ests]) ** 2, axis=0))
+        ratio = rep / emp
+        assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), (name, np.round(ratio, 2))
 
 
 def test_periods_are_averaged_with_their_spread():
