@@ -3,15 +3,20 @@
 1. Remnant-free MS data, pool2011: two-channel interpolation error per line against the true H_pv,
    H_pm, and the naive alternative (pair each line with the nearest line of the other forcing and
    take H equal at both).
-2. Default 20 % remnant, 20 realizations: the 20-record average against the remnant-free estimates
-   at each line, with its SNR; the std reported for one record against the spread of the 20
-   single-record estimates.
+2. Default 20 % remnant: the 20-record average (seeds 0-19) against the remnant-free estimates at
+   each line, with its SNR; the std reported for one record against the spread of the N
+   single-record estimates (``--realizations N``, default 20). With N >= 40 also 2b: disjoint
+   M-record averages (M = 1, 5, 20, 80, 320, N) against remnant-free: rms error x sqrt(M), z-scores
+   error / reported std, how many averages have every line within 5 %/3 deg, and the M that would
+   need; and 2c: the single-record spread at the target lines against the bound sqrt(E|N|^2)/|FT|
+   set by the remnant (read from the simulation; the estimator never sees it).
 3. AE4320 identification and validation runs: H_p at the 20 lines, the three visual models fitted
    to each run and drawn through them, crossover and phase margin of each (figures in docs/figures).
 4. CPHS2017: the feedforward estimate times the plant, H_ff H_c (1 for the exact inverse), at the
    lowest target lines of each trial.
 
-Usage: .venv/bin/python benchmarks/validate_frf.py [--quick]
+Usage: .venv/bin/python benchmarks/validate_frf.py [--quick] [--figures] [--realizations N] [--part P ...]
+(docs/frequency.md: ``--figures`` for all parts, and ``--part 2 --realizations 800`` for section 2)
 """
 
 from __future__ import annotations
@@ -101,7 +106,7 @@ def part1b() -> None:
     print()
 
 
-LEVELS = (1, 5, 20, 80)  # averages of M records studied in part 2b (plus M = N, all of them)
+LEVELS = (1, 5, 20, 80, 320)  # averages of M records studied in part 2b (plus M = N, all of them)
 BOUND_MAG, BOUND_PH = 0.05, 3.0  # the issue's 5 % and 3 deg
 
 
@@ -213,6 +218,13 @@ def part2b(clean: dict, groups: dict[int, list[dict]], sets: dict[str, np.ndarra
             d = _rel(h(full[n]), c0)
             s = np.array(full[n]["std"]) / np.abs(c0)
             zz = np.abs(d) / s
+            print(f"\nThe {n_real}-average at every line (rel. std: its own `std` / |H_0|):\n")
+            print("| omega rad/s | line | mag error % | phase error deg | rel. std | z re | z im |")
+            print("|---|---|---|---|---|---|---|")
+            for i, w in enumerate(clean[n]["omega"]):
+                q = h(full[n])[i] / c0[i]
+                print(f"| {w:.3f} | {clean[n]['forcing'][i]} | {100 * (abs(q) - 1):+.2f} | {np.degrees(np.angle(q)):+.2f} | "
+                      f"{s[i]:.3f} | {d[i].real / (s[i] / np.sqrt(2)):+.2f} | {d[i].imag / (s[i] / np.sqrt(2)):+.2f} |")
             print(f"\n- the {n_real}-average (all records), every line: relative error median {np.median(np.abs(d)):.3f}, "
                   f"worst {np.abs(d).max():.3f} (at {clean[n]['omega'][int(np.argmax(np.abs(d)))]:.3f} rad/s); its own "
                   f"relative std median {np.median(s):.3f}, worst {s.max():.3f}; |error|/std median {np.median(zz):.2f}, "
