@@ -299,7 +299,7 @@ def remnant_power(raw: np.ndarray, inputs: Sequence[np.ndarray], covariance) -> 
         C = covariance(np.eye(K)[k])
         G[:, k] = [np.mean(np.real(np.einsum("cj,cd,dj->j", inp.conj(), C[:, :, i], inp)))
                    for i, inp in enumerate(inputs)]
-    pn = np.linalg.solve(np.eye(K) + G, raw)
+    pn = np.linalg.lstsq(np.eye(K) + G, raw, rcond=None)[0]  # = solve, and defined if singular
     return np.maximum(pn, 0.01 * raw)
 
 
