@@ -177,7 +177,7 @@ def part2(n_real: int) -> None:
               f"{ratio.min():.2f} to {ratio.max():.2f}; within a factor 1.5 at "
               f"{np.sum((ratio < 1.5) & (ratio > 1 / 1.5))} of {ratio.size} lines\n")
     if n_real < 40:
-        print(f"(part 2b needs --realizations 40 or more)\n")
+        print("(part 2b needs --realizations 40 or more)\n")
         return
     part2b(clean, groups, sets, n_real)
     part2c(recs, clean, singles)
@@ -191,7 +191,7 @@ def part2b(clean: dict, groups: dict[int, list[dict]], sets: dict[str, np.ndarra
           "component (re: magnitude, im: phase), with s the reported std of the average (`std`: the spread of its "
           "records for M >= 2, the remnant floor for M = 1) and with `std_floor`; N(0,1) gives mean 0 and rms 1 "
           "(for `std` at M >= 2 a t-distribution with M-1 dof, rms sqrt((M-1)/(M-3))).\n")
-    for n in chans_of(clean):
+    for n in clean:
         c0 = h(clean[n])
         sel = sets[n]
         print(f"### {n}\n")
@@ -249,10 +249,6 @@ def part2b(clean: dict, groups: dict[int, list[dict]], sets: dict[str, np.ndarra
             for label, M in need.items():
                 print(f"- records to average for {label}: M = {M}")
         print()
-
-
-def chans_of(clean: dict) -> tuple[str, ...]:
-    return tuple(clean)
 
 
 def part2c(recs: list, clean: dict, singles: list[dict]) -> None:
