@@ -146,8 +146,9 @@ def test_remnant_power_inverts_the_residual_relation_where_a_fixed_point_diverge
 def test_reported_std_matches_the_spread_at_every_line_of_two_channels():
     """pool2011 (MS, default 20 % remnant and run-in), one record each: the std from the neighbouring
     bins' remnant vs the spread of 40 realizations, within the issue's factor 1.5 at every line of
-    H_pv and H_pm (40 draws: the spread is known to about 12 %; before the exact remnant-power solve
-    the two lowest lines were off by 3.3 and 1.9)."""
+    H_pv and H_pm (40 draws: the spread is known to about 12 % where the estimates are near Gaussian,
+    less well at the lowest line, whose single-record SNR is below 0 dB; these seeds give 0.82 to 1.20.
+    Before the exact remnant-power solve the two lowest lines were off by about 3 and 1.6)."""
     m = get_model("pool2011")
     ests = [estimate([simulate_config({"seed": 1000 + s})], m)["channels"] for s in range(40)]
     for name in ("H_pv", "H_pm"):
