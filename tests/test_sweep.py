@@ -101,7 +101,9 @@ def test_not_a_store_is_refused_and_left_alone(tmp_path):
 
 
 def _cli_sweep(store: Path, extra=()):
-    return [sys.executable, "-m", "pilotsim.cli", "sweep", "--conditions", "MS,R3.0", "--realizations", "6",
+    # 30 tasks: after the 3rd row is seen, 27 (about 3 s) are left for the signal to arrive in, even
+    # on a loaded machine (with 12 a fast sweep could finish first)
+    return [sys.executable, "-m", "pilotsim.cli", "sweep", "--conditions", "MS,R3.0", "--realizations", "15",
             "--workers", "1", "--store", str(store), *extra]
 
 
@@ -140,7 +142,7 @@ def test_killed_sweep_resumes_to_the_same_numbers(tmp_path, how):
     with sqlite3.connect(store) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         kept = conn.execute("SELECT COUNT(*) FROM results").fetchone()[0]
-    assert 3 <= kept < 12
+    assert 3 <= kept < 30
     resumed = subprocess.run(_cli_sweep(store), capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert f"{kept} already there" in resumed.stdout
