@@ -129,7 +129,10 @@ def test_killed_sweep_resumes_to_the_same_numbers(tmp_path, how):
     full = tmp_path / "full.sqlite"
     assert subprocess.run(_cli_sweep(full), capture_output=True).returncode == 0
     store = tmp_path / "killed.sqlite"
-    proc = subprocess.Popen(_cli_sweep(store), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # the child gets the default SIGINT disposition even where the test runs as a background job
+    # (a non-interactive shell starts those with SIGINT ignored, and Python then keeps ignoring it)
+    proc = subprocess.Popen(_cli_sweep(store), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for_rows(store, 3, proc)
     if how == "kill9":
         proc.kill()
