@@ -55,15 +55,14 @@ def main() -> None:
         problem = clock("problem setup", Problem, rec, model)
         q = problem.decimation_factor(fast.DECIMATE) if hasattr(problem, "decimation_factor") else fast.DECIMATE
         coarse = problem.decimated(q)
-        cands = clock("fit: screening", fast.screen, coarse, i)
+        search = coarse.single()
+        cands = clock("fit: screening", fast.screen, search, i)
         starts = np.array([th for _, th in cands[:fast.N_REFINE]])
-        lm = clock("fit: batched LM", fast.batch_levenberg_marquardt, coarse, starts, fast.SHORT_NFEV)
-        best = lm[0][int(np.argmin(lm[1]))]
-        if hasattr(fast, "solve"):
-            theta, ok = clock("fit: final solve", fast.solve, problem, best)
-        else:
-            res = clock("fit: final solve", fast.refine, problem, best)
-            theta, ok = res.x, res.status > 0
+        lm = clock("fit: search", fast.batch_levenberg_marquardt, search, starts, fast.SHORT_NFEV)
+        theta = lm[0][int(np.argmin(lm[1]))]
+        for level in fast.solve_levels(problem, q):
+            theta, _ = clock(f"fit: solve fs/{level}", fast.solve, coarse if level == q else problem.decimated(level), theta)
+        theta, ok = clock("fit: solve full rate", fast.solve, problem, theta)
         evals.append(problem.n_evaluations)
         clock("statistics", result_for, problem, theta, "fast", ok, 0.0)
     fit = [sum(t[k][j] for k in t if k.startswith("fit")) for j in range(args.records)]

@@ -636,12 +636,27 @@ class LinearEvaluator:
         return out
 
 
-def fft_length(n: int) -> int:
-    """FFT length for a linear (non-circular) convolution of n samples with a decaying response."""
-    from scipy.fft import next_fast_len
+def next_fast_len(target: int, real: bool = False) -> int:
+    """``scipy.fft.next_fast_len``: the smallest length >= target whose prime factors are 2, 3, 5
+    (real transforms) or 2, 3, 5, 7, 11 (complex ones). Here so that simulating and fitting do not
+    import scipy (0.13-0.9 s of a short ``pilotsim identify`` or of each sweep worker's start);
+    tests check it against scipy."""
+    primes = (2, 3, 5) if real else (2, 3, 5, 7, 11)
+    n = max(int(target), 1)
+    while True:
+        m = n
+        for p in primes:
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
 
-    k = next_fast_len(-(-2 * n // 8), real=True)  # a multiple of 8, so problems can be decimated
-    return 8 * k
+
+def fft_length(n: int) -> int:
+    """FFT length for a linear (non-circular) convolution of n samples with a decaying response:
+    at least 2n, a multiple of 8 (so problems can be decimated) and otherwise 5-smooth."""
+    return 8 * next_fast_len(-(-2 * n // 8), real=True)
 
 
 def rfft_omega(nfft: int, fs: float) -> np.ndarray:

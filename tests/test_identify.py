@@ -232,16 +232,16 @@ def test_decimation_is_explicit(pool_problem, caplog):
 
 
 def test_fft_lengths_are_scipys():
-    """identify's own next_fast_len / fft_length (no scipy import) give scipy's and models' lengths."""
+    """pilotsim's own next_fast_len / fft_length (no scipy import) give scipy's lengths."""
     import scipy.fft
 
-    from pilotsim.identify.problem import fft_length, next_fast_len
-    from pilotsim.models import fft_length as models_fft_length
+    from pilotsim.models import fft_length, next_fast_len
 
     for n in [*range(1, 2000), 8192, 9000, 9001, 16385, 123457]:
         assert next_fast_len(n) == scipy.fft.next_fast_len(n), n
         assert next_fast_len(n, real=True) == scipy.fft.next_fast_len(n, real=True), n
-        assert fft_length(n) == models_fft_length(n), n
+        assert fft_length(n) == 8 * scipy.fft.next_fast_len(-(-2 * n // 8), real=True), n
+        assert fft_length(n) >= 2 * n and fft_length(n) % 8 == 0
 
 
 def test_single_precision_search_problem_matches_double(pool_problem):

@@ -16,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 
 from pilotsim.errors import PilotsimError
 from pilotsim.forcing.base import ForcingContext, ForcingFunctionBase, ForcingParams
+from pilotsim.models import delay_response
 
 # Table 2 of Pool et al. 2011: bin n, amplitude (deg), phase (rad).
 TABLE2_TARGET = (
@@ -169,10 +170,10 @@ class Ramp(ForcingFunctionBase):
         amp = math.radians(self.params.amplitude)
         rise = self.rise_time
         starts = self.onsets(context)
-        out = np.zeros(w.shape, complex)
-        for t0, sign in zip(starts, RAMP_SIGNS):
-            piece = amp / s if rise == 0.0 else (amp / rise) * (1 - np.exp(-s * rise)) / s**2
-            out += sign * piece * np.exp(-s * t0)
+        # e^{-j omega t} as phasors (delay_response: on an FFT grid 1/30 of the trigonometry of np.exp)
+        onsets = sum(sign * delay_response(np.array([t0]), w) for t0, sign in zip(starts, RAMP_SIGNS))
+        piece = amp / s if rise == 0.0 else (amp / rise) * (1 - delay_response(np.array([rise]), w)) / s**2
+        out = piece * onsets
         area = amp * ((starts[1] - starts[0]) - (starts[3] - starts[2]))
         return np.where(w == 0, area, out)
 

@@ -318,12 +318,12 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     # the best start solved to convergence on the coarse problem, then on finer ones: each level
     # starts next to its optimum, so the full-rate problem (the one whose cost is reported) needs
     # only a few of its expensive Jacobians
-    for level in _levels(problem, q):
+    for level in solve_levels(problem, q):
         theta, _ = solve(coarse if level == q else problem.decimated(level), theta)
     return solve(problem, theta)
 
 
-def _levels(problem: Problem, q: int) -> list[int]:
+def solve_levels(problem: Problem, q: int) -> list[int]:
     """Decimation factors of the intermediate solves, coarsest first: q, then q/2 while it is at
     least 4 and the problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest
     omega_nm)."""

@@ -23,29 +23,9 @@ import numpy as np
 import numpy.fft as sfft  # the same pocketfft as scipy.fft (identical numbers), without importing scipy
 
 from pilotsim.errors import PilotsimError
-from pilotsim.models import LinearEvaluator, PilotModel, rfft_omega
+from pilotsim.models import LinearEvaluator, PilotModel, fft_length, next_fast_len, rfft_omega  # noqa: F401
 from pilotsim.records import DataRecord
 
-
-def next_fast_len(target: int, real: bool = False) -> int:
-    """``scipy.fft.next_fast_len``: the smallest length >= target whose prime factors are 2, 3, 5
-    (real transforms) or 2, 3, 5, 7, 11 (complex ones). Here so that fitting does not import
-    scipy (0.3-0.9 s of a short ``pilotsim identify``); tests check it against scipy."""
-    primes = (2, 3, 5) if real else (2, 3, 5, 7, 11)
-    n = max(int(target), 1)
-    while True:
-        m = n
-        for p in primes:
-            while m % p == 0:
-                m //= p
-        if m == 1:
-            return n
-        n += 1
-
-
-def fft_length(n: int) -> int:
-    """``pilotsim.models.fft_length`` (a multiple of 8, so problems can be decimated), without scipy."""
-    return 8 * next_fast_len(-(-2 * n // 8), real=True)
 
 _CHUNK = 8  # population rows evaluated together (keeps the working set in cache)
 
