@@ -64,25 +64,36 @@ def _phasor(phase: np.ndarray) -> np.ndarray:
 _BLOCK = 64
 
 
-def delay_response(tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+def delay_grids(omega: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """For a uniform grid from 0 (FFT bins) of more than 4 blocks: (d k for k < B, d B i for each
+    block i), the factors of ``delay_response``'s product; None for any other grid."""
+    omega = np.asarray(omega)
+    m = omega.size
+    if omega.ndim == 1 and m > 4 * _BLOCK and omega[0] == 0.0:
+        d = omega[1]
+        if (abs(omega[-1] - d * (m - 1)) <= 1e-9 * abs(omega[-1])
+                and abs(omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(omega[m // 2])):
+            return d * np.arange(_BLOCK, dtype=omega.dtype), d * _BLOCK * np.arange(-(-m // _BLOCK), dtype=omega.dtype)
+    return None
+
+
+def delay_response(tau: np.ndarray, omega: np.ndarray, grids: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> np.ndarray:
     """e^{-j omega tau} for tau of shape (..., 1) and a 1-D omega.
 
     On a uniform grid starting at 0 (FFT bins) it is the outer product of e^{-j tau d B i} and
     e^{-j tau d k}, k < B: about 1/30 of the trigonometric evaluations, with one extra rounding.
+    ``grids`` (from :func:`delay_grids`, for callers that evaluate one grid many times) saves
+    finding them again.
     """
-    tau = np.asarray(tau, float)
-    omega = np.asarray(omega, float)
-    m = omega.size
-    if omega.ndim == 1 and m > 4 * _BLOCK and omega[0] == 0.0:
-        d = omega[1]
-        nb = -(-m // _BLOCK)
-        if (abs(omega[-1] - d * (m - 1)) <= 1e-9 * abs(omega[-1])
-                and abs(omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(omega[m // 2])):
-            fine = _phasor(tau * (d * np.arange(_BLOCK)))
-            coarse = _phasor(tau * (d * _BLOCK * np.arange(nb)))
-            out = coarse[..., :, None] * fine[..., None, :]
-            return out.reshape(out.shape[:-2] + (nb * _BLOCK,))[..., :m]
-    return _phasor(tau * omega)
+    tau = np.asarray(tau, float) if grids is None else np.asarray(tau)
+    omega = np.asarray(omega, float) if grids is None else omega
+    grids = delay_grids(omega) if grids is None else grids
+    if grids is None:
+        return _phasor(tau * omega)
+    fine, coarse = grids
+    out = _phasor(tau * coarse)[..., :, None] * _phasor(tau * fine)[..., None, :]
+    return out.reshape(out.shape[:-2] + (-1,))[..., :np.size(omega)]
 
 
 def h_scc(s: np.ndarray) -> np.ndarray:
@@ -500,23 +511,13 @@ class LinearEvaluator:
             self._parts.append((idx[ch.gain], idx[ch.delay], idx[ch.lead] if ch.lead else None,
                                 idx[ch.lag] if ch.lag else None, idx[ch.lowpass] if ch.lowpass else None, fixed))
         self._w, self._z = idx[model.nm[0]], idx[model.nm[1]]
-        # delay_response's factorisation on a uniform grid from 0, with its grids computed once
-        m = self.omega.size
-        self._grid = None
-        if m > 4 * _BLOCK and self.omega[0] == 0.0:
-            d = self.omega[1]
-            nb = -(-m // _BLOCK)
-            if (abs(self.omega[-1] - d * (m - 1)) <= 1e-9 * abs(self.omega[-1])
-                    and abs(self.omega[m // 2] - d * (m // 2)) <= 1e-9 * abs(self.omega[m // 2])):
-                self._grid = ((d * np.arange(_BLOCK)).astype(self.dtype), (d * _BLOCK * np.arange(nb)).astype(self.dtype))
+        self._grids = delay_grids(self.omega)  # delay_response's factors, found once
 
     def _delay(self, tau: np.ndarray) -> np.ndarray:
         """e^{-j omega tau} for tau of shape (..., 1) (``delay_response``)."""
-        if self._grid is None:
-            return delay_response(tau, self.omega)
-        fine, coarse = self._grid
-        out = _phasor(tau * coarse)[..., :, None] * _phasor(tau * fine)[..., None, :]
-        return out.reshape(out.shape[:-2] + (-1,))[..., :self.omega.size]
+        if self._grids is None:
+            return _phasor(tau * self.omega)
+        return delay_response(tau, self.omega, self._grids)
 
     def _inverse_den(self, theta: np.ndarray):
         """(1 / (s^2 + 2 zeta omega_nm s + omega_nm^2), omega_nm, zeta_nm)."""

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.fft as sfft  # the same pocketfft as scipy.fft (identical numbers), without importing scipy
 
 from pilotsim.errors import PilotsimError
-from pilotsim.models import LinearEvaluator, PilotModel, fft_length, next_fast_len, rfft_omega  # noqa: F401
+from pilotsim.models import LinearEvaluator, PilotModel, fft_length, next_fast_len, rfft_omega
 from pilotsim.records import DataRecord
 
 
