@@ -158,14 +158,19 @@ class Problem:
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta, float)
-        if theta.ndim == 1:  # the last one is remembered: a solver's final point is then reused by the statistics
-            key = theta.tobytes()
-            if self._memo.get("r", (None,))[0] != key:
-                r = self.u - self.predict(theta)
-                r.setflags(write=False)
-                self._memo["r"] = (key, r)
-            return self._memo["r"][1]
+        if theta.ndim == 1:
+            return self._remembered("r", theta, lambda: self.u - self.predict(theta))
         return self.u - self.predict(theta)
+
+    def _remembered(self, kind: str, theta: np.ndarray, compute) -> np.ndarray:
+        """``compute()`` for one theta, remembered (read-only) until another theta is asked for: a
+        solver's final point is then reused by the statistics without a second evaluation."""
+        key = theta.tobytes()
+        if self._memo.get(kind, (None,))[0] != key:
+            out = compute()
+            out.setflags(write=False)
+            self._memo[kind] = (key, out)
+        return self._memo[kind][1]
 
     def cost(self, theta: np.ndarray) -> np.ndarray | float:
         """Mean squared output error over the window (per row for a population)."""
@@ -186,16 +191,11 @@ class Problem:
         theta = np.asarray(theta, float)
         if not self.model.is_linear:
             return np.swapaxes(self._jacobian_fd(theta), -1, -2)
-        if theta.ndim == 1:
-            key = theta.tobytes()
-            if self._memo.get("j", (None,))[0] != key:
-                self.count_evaluations(theta.size)
-                rows = self.to_time(self.evaluator.jacobian(theta))
-                rows.setflags(write=False)
-                self._memo["j"] = (key, rows)
-            return self._memo["j"][1]
-        self.count_evaluations(theta.size)
-        return self.to_time(self.evaluator.jacobian(theta))
+        def rows() -> np.ndarray:
+            self.count_evaluations(theta.size)
+            return self.to_time(self.evaluator.jacobian(theta))
+
+        return self._remembered("j", theta, rows) if theta.ndim == 1 else rows()
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
         """Central differences, for models with a drift or a saturation (not analytic there)."""
