@@ -53,15 +53,16 @@ def main() -> None:
     for i in range(args.records):
         rec = clock("simulate", simulate, RunConfig(seed=100 + i, target=targets[i % len(targets)]))
         problem = clock("problem setup", Problem, rec, model)
-        q = problem.decimation_factor(fast.DECIMATE) if hasattr(problem, "decimation_factor") else fast.DECIMATE
-        coarse = problem.decimated(q)
+        short = clock("fit: shortened", problem.shortened)
+        q = short.decimation_factor(fast.DECIMATE)
+        coarse = short.decimated(q)
         search = coarse.single()
         cands = clock("fit: screening", fast.screen, search, i)
         starts = np.array([th for _, th in cands[:fast.N_REFINE]])
         lm = clock("fit: search", fast.batch_levenberg_marquardt, search, starts, fast.SHORT_NFEV)
         theta = lm[0][int(np.argmin(lm[1]))]
-        for level in fast.solve_levels(problem, q):
-            theta, _ = clock(f"fit: solve fs/{level}", fast.solve, coarse if level == q else problem.decimated(level), theta)
+        for level in fast.solve_levels(short, q):
+            theta, _ = clock(f"fit: solve fs/{level}", fast.solve, coarse if level == q else short.decimated(level), theta)
         theta, ok = clock("fit: solve full rate", fast.solve, problem, theta)
         evals.append(problem.n_evaluations)
         clock("statistics", result_for, problem, theta, "fast", ok, 0.0)

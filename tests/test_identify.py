@@ -316,3 +316,31 @@ def test_fast_search_finds_the_best_basin_on_hard_paper_study_records(condition,
     assert ok
     assert cost <= float(truth.cost(t_theta)) * (1 + 1e-6)
     assert cost <= stored * (1 + 1e-6)
+
+
+def test_shortened_search_problem_keeps_the_cost_and_counts_on_the_full_one(pool_problem):
+    """Problem.shortened() (the fast search's FFT length): about half the full problem's 2n points,
+    at least the window plus 20 s, decimable by 8. Its prediction differs from the exact (2n-padded)
+    one only by the model's impulse response beyond 20 s wrapped onto the start of the window;
+    independent truth is the full problem itself. Bounds: the difference at most 1 % of the
+    remnant's rms (the noise floor of the cost the search compares; measured 0.12-0.19 %, from
+    the canal's 5.9 s pole) and the cost within 1e-4 relative (measured ~1e-5). Evaluations are
+    counted on the full problem; periodic problems (already circular) come back unchanged."""
+    p = pool_problem
+    s = p.shortened()
+    assert s.nfft < 0.6 * p.nfft and s.nfft >= p.nw + 20 * p.fs and s.nfft >= p.n and s.nfft % 8 == 0
+    assert s.decimation_factor(8) == 8
+    m = p.model
+    remnant_rms = np.sqrt(p.cost(m.nominal))
+    thetas = np.stack([m.nominal, m.nominal * 1.1, m.nominal * 0.8])
+    assert np.abs(s.predict(thetas) - p.predict(thetas)).max() <= 0.01 * remnant_rms
+    jp, js = p.jacobian_rows(m.nominal), s.jacobian_rows(m.nominal)
+    for i in range(len(m.names)):
+        assert np.abs(js[i] - jp[i]).max() <= 0.01 * np.abs(jp[i]).max(), m.names[i]
+    for th in thetas:
+        np.testing.assert_allclose(s.cost(th), p.cost(th), rtol=1e-4)
+    before = p.n_evaluations
+    s.decimated(8).single().predict(m.nominal)
+    assert p.n_evaluations == before + 1
+    periodic = Problem(p.record, m, initial="periodic")
+    assert periodic.shortened() is periodic

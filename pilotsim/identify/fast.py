@@ -12,9 +12,11 @@
    merge, so the work goes to the starts still travelling: in the slow-ramp conditions the right
    basin (motion gain and delay) is often reached last, from a start that looked worse at first.
 3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
-   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed). The
-   lowest point is then solved to convergence on that coarse problem, on the problem decimated 4
-   times, and on the full problem, whose cost is the one reported (``solve``: Levenberg-Marquardt
+   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed) and
+   with FFTs about half as long (``Problem.shortened``: the window plus 20 s of impulse response
+   instead of twice the record). The lowest point is then solved to convergence on that coarse
+   problem, on the shortened problem decimated 4 times, and on the full problem, whose cost is
+   the one reported (``solve``: Levenberg-Marquardt
    with an active set for the bounds); each level starts next to its optimum, so the expensive
    full-rate Jacobian is needed only a few times. ``refine``, scipy's trust-region reflective
    solver, reaches the same optimum more slowly and is kept for callers that want scipy's result
@@ -40,6 +42,7 @@ N_SCREEN = 64  # Sobol points of the nonlinear parameters
 N_REFINE = 12  # screened points given a local search on the coarse problem
 SHORT_NFEV = 20  # iterations of that search; the best is then solved to convergence, coarse to fine
 SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
+SEARCH_DAMPING = 1e-3  # initial Levenberg-Marquardt damping of each search start (relative to diag J^T J)
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
@@ -218,7 +221,7 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
     r = problem.u - problem.predict(theta)
     cost = np.mean(r * r, axis=-1)
     n_starts, p = theta.shape
-    lam, nu = np.full(n_starts, 1e-3), np.full(n_starts, 2.0)
+    lam, nu = np.full(n_starts, SEARCH_DAMPING), np.full(n_starts, 2.0)
     eye = np.eye(p)
     failed = ~np.isfinite(cost)
     done = np.zeros(n_starts, bool)
@@ -234,7 +237,7 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
         redo = live & stale
         if redo.any():
             rows = problem.jacobian_rows(theta[redo])  # J^T, (P, p, N)
-            a_all[redo] = rows @ np.swapaxes(rows, -1, -2)
+            a_all[redo] = _gram(rows)
             g_all[redo] = (rows @ r[redo][..., None])[..., 0]
             stale[redo] = False
         a, g = a_all[live], g_all[live]
@@ -277,6 +280,14 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
     return theta, cost, failed
 
 
+def _gram(rows: np.ndarray) -> np.ndarray:
+    """J^T J for each (p, N) block of rows: einsum for single precision (numpy's stacked matmul
+    is about 1.7 times slower there for these shapes), the matrix product for double."""
+    if rows.dtype == np.float32:
+        return np.einsum("pin,pjn->pij", rows, rows)
+    return rows @ np.swapaxes(rows, -1, -2)
+
+
 def _merge_duplicates(theta: np.ndarray, cost: np.ndarray, live: np.ndarray, done: np.ndarray,
                       tol: np.ndarray) -> None:
     """Stop (mark done) every live start within ``tol`` (per parameter) of a live start of lower
@@ -301,14 +312,15 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     The search runs on the problem decimated by the largest factor up to ``DECIMATE`` that the
     record allows (``Problem.decimation_factor``; 1, the full-rate problem, for a record whose
     length has no such factor, which is slower but not different in kind)."""
-    q = problem.decimation_factor(DECIMATE)
+    short = problem.shortened()  # search and intermediate solves: FFTs about half as long
+    q = short.decimation_factor(DECIMATE)
     if q != DECIMATE:
         _log.info("fast: the record allows decimation by %d only (not %d); the search runs at fs/%d", q, DECIMATE, q)
-    coarse = problem.decimated(q)
+    coarse = short.decimated(q)
     search = coarse.single()  # screening and search in single precision; every solve in double
-    candidates = screen(search, seed)
+    candidates = screen(search, seed, N_SCREEN)
     starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
-    thetas, costs, failed = batch_levenberg_marquardt(search, starts, SHORT_NFEV)
+    thetas, costs, failed = batch_levenberg_marquardt(search, starts, SHORT_NFEV, SEARCH_FTOL, MERGE)
     if failed.any():
         _log.info("fast: %d of %d starts dropped (singular or non-finite Jacobian)", int(failed.sum()), failed.size)
     if failed.all():
@@ -318,8 +330,8 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     # the best start solved to convergence on the coarse problem, then on finer ones: each level
     # starts next to its optimum, so the full-rate problem (the one whose cost is reported) needs
     # only a few of its expensive Jacobians
-    for level in solve_levels(problem, q):
-        theta, _ = solve(coarse if level == q else problem.decimated(level), theta)
+    for level in solve_levels(short, q):
+        theta, _ = solve(coarse if level == q else short.decimated(level), theta)
     return solve(problem, theta)
 
 

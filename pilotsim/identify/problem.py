@@ -27,7 +27,8 @@ from pilotsim.models import LinearEvaluator, PilotModel, fft_length, next_fast_l
 from pilotsim.records import DataRecord
 
 
-_CHUNK = 8  # population rows evaluated together (keeps the working set in cache)
+SEARCH_MEMORY = 20.0  # s of impulse response a shortened search problem keeps exact (Problem.shortened)
+_CHUNK_BINS = 16384  # population rows x frequency bins evaluated together (keeps the working set in cache)
 
 
 class Problem:
@@ -103,6 +104,41 @@ class Problem:
         c.parent = self
         return c
 
+    def shortened(self, memory: float | None = None) -> "Problem":
+        """The same problem with FFTs only as long as the window plus ``memory`` seconds (at least
+        the record): a search copy, about half the work of the full problem's 2n-point FFTs.
+
+        With zero initial conditions the full problem zero-pads to at least twice the record, so
+        its convolutions are exact. Here the padding is shorter, and the part of the model's impulse
+        response beyond ``memory`` seconds wraps around onto the start of the record; the window
+        starts after the run-in, so only the response at lags of at least ``memory`` seconds
+        reaches the window (``nfft - n + start``). A pilot model's response has nearly died away
+        by 20 s (neuromuscular damping, delays under 1 s; the longest tail is the canal's 5.9 s
+        pole): for pool2011 on the paper's data the prediction moves by at most 0.2 % of the
+        remnant's rms and the cost by ~1e-5 relative, so the search cost keeps its basins; every
+        cost that is reported comes from the full problem. ``memory`` defaults to
+        ``SEARCH_MEMORY`` or 4 times the largest lag time constant the model allows, whichever is
+        longer (a visual lag of up to 10 s: 40 s). Periodic problems (circular already), and
+        problems the rule would not shorten, are returned as they are."""
+        if self.initial == "periodic" or self.parent is not None:
+            return self
+        if memory is None:
+            lags = [self.model.upper[self.model.index[ch.lag]] for ch in self.model.channels if ch.lag]
+            memory = max([SEARCH_MEMORY] + [4 * float(t) for t in lags])
+        length = max(self.nw + int(math.ceil(memory * self.fs)), self.n)
+        nfft = 8 * next_fast_len(-(-length // 8), real=True)  # decimable, as fft_length's
+        if nfft >= self.nfft:
+            return self
+        c = object.__new__(Problem)
+        c.__dict__.update(self.__dict__)
+        c.nfft = nfft
+        c.omega = rfft_omega(nfft, self.fs)
+        c.spectra = {k: sfft.rfft(self.record.signal(k), nfft) for k in self.model.inputs}
+        c.evaluator = LinearEvaluator(self.model, c.omega, c.spectra) if self.model.is_linear else None
+        c._memo = {}
+        c.parent = self
+        return c
+
     def single(self) -> "Problem":
         """The same problem in single precision (float32 signals, complex64 spectra): about 1.5 times
         faster to evaluate, cost and derivatives to about 1e-6 relative. For a search stage that
@@ -120,8 +156,11 @@ class Problem:
         return c
 
     def count_evaluations(self, k: int) -> None:
-        """Add k model evaluations to the count reported in the fit (on the full-rate problem)."""
-        target = self.parent if self.parent is not None else self
+        """Add k model evaluations to the count reported in the fit (on the problem that all the
+        search copies were derived from)."""
+        target = self
+        while target.parent is not None:
+            target = target.parent
         target.n_evaluations += k
 
     _count = count_evaluations  # the former private name
@@ -137,8 +176,9 @@ class Problem:
     def predict(self, theta: np.ndarray) -> np.ndarray:
         """u_hat over the window for theta of shape (p,) or (P, p)."""
         theta = np.asarray(theta, float)
-        if theta.ndim == 2 and theta.shape[0] > _CHUNK:
-            return np.concatenate([self.predict(theta[i:i + _CHUNK]) for i in range(0, theta.shape[0], _CHUNK)])
+        chunk = max(_CHUNK_BINS // self.omega.size, 1)
+        if theta.ndim == 2 and theta.shape[0] > chunk:
+            return np.concatenate([self.predict(theta[i:i + chunk]) for i in range(0, theta.shape[0], chunk)])
         self.count_evaluations(1 if theta.ndim == 1 else theta.shape[0])
         model = self.model
         if self.evaluator is not None:
