@@ -344,3 +344,39 @@ def test_shortened_search_problem_keeps_the_cost_and_counts_on_the_full_one(pool
     assert p.n_evaluations == before + 1
     periodic = Problem(p.record, m, initial="periodic")
     assert periodic.shortened() is periodic
+
+
+# Records on which the coarse (fs/8) search ranks two basins the wrong way round: the basin that is
+# best at full rate is 0.003-0.1 % worse on the coarse problem (found on validation sets, not on
+# the paper study's seed). (condition, sweep seed, realization, true parameters, remnant ratio).
+COARSE_INVERSIONS = [
+    ("R0.5", 7, None, {"K_pv": 1.0009, "T_L": 0.8981, "K_pm": 6.6412, "tau_v": 0.2925, "tau_m": 0.1367,
+                       "omega_nm": 15.1825, "zeta_nm": 0.4734}, 0.2695),
+    ("R0.5", 23, 42, None, None),
+]
+
+
+@pytest.mark.parametrize("condition, sweep_seed, realization, params, ratio", COARSE_INVERSIONS)
+def test_fast_fit_solves_close_basins_on_the_full_problem(condition, sweep_seed, realization, params, ratio):
+    """fast.TIE: basins within 0.5 % of the best coarse cost are solved on the finer problems too,
+    and the full-rate cost picks. Independent truth: a solve started at the true parameters; the
+    fit must be at or below it (1e-6 relative). With TIE = 0 (the coarse best only) both records
+    end 2e-5 and 3e-3 above it."""
+    from pilotsim.identify.fast import fit_fast, solve
+    from pilotsim.sweep import SweepConfig, seeds_for
+
+    config = SweepConfig(ramps=[0.5, 1, 3, 10, float("inf")], seed=sweep_seed)
+    run = config.check()[condition]
+    if realization is None:
+        run, est_seed = run.model_copy(update={"seed": 1091, "params": params, "remnant_ratio": ratio}), 91
+    else:
+        noise_seed, est_seed = seeds_for(config.seed, realization)
+        run = run.model_copy(update={"seed": noise_seed})
+    record = simulate(run)
+    m = get_model(run.model)
+    truth = Problem(record, m)
+    t_theta, _ = solve(truth, m.vector(params or {}))
+    problem = Problem(record, m)
+    theta, _ = fit_fast(problem, est_seed)  # (R0.5 seed 23 / 42 creeps along K_pm ~ 0.1 without
+    # meeting the convergence test in 100 steps, from the truth too: the basin is the point here)
+    assert float(problem.cost(theta)) <= float(truth.cost(t_theta)) * (1 + 1e-6)

@@ -16,7 +16,9 @@
    with FFTs about half as long (``Problem.shortened``: the window plus 20 s of impulse response
    instead of twice the record). The lowest point is then solved to convergence on that coarse
    problem, on the shortened problem decimated 4 times, and on the full problem, whose cost is
-   the one reported (``solve``: Levenberg-Marquardt
+   the one reported; other basins within ``TIE`` (0.5 %) of the lowest cost go along, level by
+   level, because the coarse cost lacks the high frequencies and can rank close basins the wrong
+   way round (seen on 1-3 of 280 validation records, by 0.003-0.1 %) (``solve``: Levenberg-Marquardt
    with an active set for the bounds); each level starts next to its optimum, so the expensive
    full-rate Jacobian is needed only a few times. ``refine``, scipy's trust-region reflective
    solver, reaches the same optimum more slowly and is kept for callers that want scipy's result
@@ -44,6 +46,7 @@ SHORT_NFEV = 20  # iterations of that search; the best is then solved to converg
 SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
 SEARCH_DAMPING = 1e-3  # initial Levenberg-Marquardt damping of each search start (relative to diag J^T J)
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
+TIE = 5e-3  # basins this close (relative cost) to the best are all solved on the finer problems
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
@@ -326,13 +329,37 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     if failed.all():
         raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
                             "screened start (check the data for constant or non-finite signals)")
-    theta = thetas[int(np.argmin(costs))]
-    # the best start solved to convergence on the coarse problem, then on finer ones: each level
+    # the best basins solved to convergence on the coarse problem, then on finer ones: each level
     # starts next to its optimum, so the full-rate problem (the one whose cost is reported) needs
-    # only a few of its expensive Jacobians
-    for level in solve_levels(short, q):
-        theta, _ = solve(coarse if level == q else short.decimated(level), theta)
-    return solve(problem, theta)
+    # only a few of its expensive Jacobians. Basins whose costs are within TIE of the best are
+    # carried to the next level too: the coarse cost lacks the high frequencies and can rank two
+    # close basins the wrong way round.
+    tol = MERGE * (problem.model.upper - problem.model.lower)
+    basins = _near_best(thetas, costs, tol, TIE)
+    levels = [coarse if level == q else short.decimated(level) for level in solve_levels(short, q)]
+    for level_problem in levels:
+        solved = np.array([solve(level_problem, theta)[0] for theta in basins])
+        if len(solved) > 1:
+            basins = _near_best(solved, np.array([level_problem.cost(t) for t in solved]), tol, TIE)
+        else:
+            basins = solved
+    finals = [solve(problem, theta) for theta in basins]
+    if len(finals) == 1:
+        return finals[0]
+    return finals[int(np.argmin([problem.cost(theta) for theta, _ in finals]))]
+
+
+def _near_best(thetas: np.ndarray, costs: np.ndarray, tol: np.ndarray, tie: float) -> np.ndarray:
+    """The distinct points (none within ``tol`` of a better one in every parameter) whose cost is
+    within ``tie`` (relative) of the lowest, best first."""
+    keep: list[int] = []
+    order = [i for i in np.argsort(costs) if np.isfinite(costs[i])]
+    for i in order:
+        if costs[i] > costs[order[0]] * (1 + tie):
+            break
+        if not any(np.all(np.abs(thetas[i] - thetas[k]) <= tol) for k in keep):
+            keep.append(i)
+    return thetas[keep]
 
 
 def solve_levels(problem: Problem, q: int) -> list[int]:
