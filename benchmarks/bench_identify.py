@@ -4,9 +4,10 @@
 Reference, written the plain way: the same model evaluated by FFT (zero-padded, numpy), 10 random
 starts inside the bounds of ``scipy.optimize.least_squares`` (TRF, finite-difference Jacobian).
 
-Targets (issue 3, 2-core machine): fast >= 10x faster than the reference with an equal or lower
-cost on every record, fast < 0.15 s per pool2011 record, paper < 20 s per record.
-Run: python benchmarks/bench_identify.py [--records N] [--no-paper]
+Targets (2-core machine): fast >= 10x faster than the reference with an equal or lower cost on every
+record (issue 3); median warm fast fit at most 0.035 s, paper protocol at most 8 s per record
+(issue 12). The fit's ``seconds`` is wall time: run it on a quiet machine.
+Run: python benchmarks/bench_identify.py [--records 20] [--paper-records 5] [--no-paper]
 """
 
 from __future__ import annotations
@@ -52,7 +53,9 @@ def reference_fit(record, model, seed=0, starts=10):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--records", type=int, default=len(CONDITIONS))
+    ap.add_argument("--records", type=int, default=20, help="records (conditions in turn; default 20)")
+    ap.add_argument("--paper-records", type=int, default=len(CONDITIONS),
+                    help="the paper protocol on the first N of them only (5-6 s each; default 5)")
     ap.add_argument("--no-paper", action="store_true")
     args = ap.parse_args()
     model = get_model("pool2011")
@@ -67,7 +70,7 @@ def main() -> None:
         ref_cost, _ = reference_fit(rec, model, seed=i)
         t_ref = time.perf_counter() - t0
         fast = identify(rec, model, "fast", seed=i)
-        paper = None if args.no_paper else identify(rec, model, "paper", seed=i)
+        paper = None if args.no_paper or i >= args.paper_records else identify(rec, model, "paper", seed=i)
         ok_ref = fast.cost <= ref_cost * (1 + TIE)
         ok_paper = paper is None or fast.cost <= paper.cost * (1 + TIE)
         rows.append((t_ref, fast.seconds, paper.seconds if paper else np.nan, ok_ref, ok_paper))
@@ -75,8 +78,9 @@ def main() -> None:
               f"{t_ref / fast.seconds:7.1f}x {paper.seconds if paper else float('nan'):8.2f} "
               f"{paper.cost if paper else float('nan'):12.6e}  {ok_ref!s:>9} {ok_paper!s:>11}")
     r = np.array(rows, dtype=float)
+    paper_s = f"{np.nanmedian(r[:, 2]):.2f} s (max {np.nanmax(r[:, 2]):.2f})" if np.isfinite(r[:, 2]).any() else "not run"
     print(f"median: reference {np.median(r[:, 0]):.2f} s, fast {np.median(r[:, 1]):.3f} s "
-          f"(max {r[:, 1].max():.3f}), paper {np.nanmedian(r[:, 2]):.2f} s; "
+          f"(max {r[:, 1].max():.3f}), paper {paper_s}; "
           f"fast <= reference on {int(r[:, 3].sum())}/{len(r)}, fast <= paper on {int(r[:, 4].sum())}/{len(r)}")
 
 
