@@ -636,6 +636,100 @@ class LinearEvaluator:
             out[..., row, :] = 0.0
         return out
 
+    def curvature(self, theta: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Re sum_k weights_k d^2 U_hat_k / d theta_a d theta_b for one theta: the second derivatives
+        of the output spectrum contracted with a weight per bin, shape (n_params, n_params), in
+        double precision. With weights = the window residual's spectrum, conjugated and weighted
+        for the real inverse FFT (``Problem.curvature``), it is sum_t r_t d^2 u_hat_t / d theta^2:
+        the term Gauss-Newton leaves out of the cost's Hessian, at the price of no inverse FFT.
+
+        Each channel is y = G(K, T_L) x F_1(p_1) x ... x H_nm(omega_nm, zeta_nm) x fixed, with G =
+        K (1 + T_L s) and the other factors never zero, so with l = d log F / d p: d^2 y / dp_i dp_j
+        = y l_i l_j for two factors, y (l_i^2 + dl_i/dp_i) within one, (dG/dK_or_T) x (y/G) x l_j
+        for a gain or lead and a factor, s y/G for the gain and the lead (d^2 G/dK^2 = d^2 G/dT^2 = 0).
+        H_nm is shared, so its own second derivatives are contracted once, with the whole output.
+        A parameter in several slots (channels) sums its slots' terms."""
+        theta = np.asarray(theta, float)
+        if theta.ndim != 1:
+            raise ValueError("curvature: one parameter vector at a time")
+        if not hasattr(self, "_double"):  # the grid in double precision, made on first use
+            om = self.omega.astype(float)
+            self._double = (om, 1j * om, om * om)
+        om, s, om2 = self._double
+        wts = np.asarray(weights, complex)
+        th = theta.astype(self.dtype).astype(float)  # the point the evaluator's other methods see
+        w, z = th[self._w], th[self._z]
+        den = np.empty(om.shape, complex)
+        den.real = w * w - om2
+        den.imag = (2 * z * w) * om
+        e = 1 / den
+        q = ((2 * z) * s + 2 * w) * e  # (d den / d omega_nm) / den
+        t = s * e
+        l_w = 2 / w - q  # d log H_nm / d omega_nm
+        l_z = (-2 * w) * t  # d log H_nm / d zeta_nm
+        hnm = (w * w) * e
+        nm_rows = ((self._w, l_w), (self._z, l_z))
+        out = np.zeros((self.n_params, self.n_params))
+
+        def add(i: int, j: int, value: complex, distinct: bool = True) -> None:
+            """One term of d^2/dp_i dp_j (its real part) from two slots (distinct) or one slot twice."""
+            out[i, j] += value.real
+            if distinct:
+                out[j, i] += value.real
+
+        # 1-D complex dot products throughout (np.dot: BLAS; a complex (f, m) @ (m, f) matmul, or @ on
+        # 1-D arrays, is several times slower)
+        dot = np.dot
+        total = np.zeros(om.shape, complex)  # weights x U_hat
+        for gi, di, li, ti, pi, fixed in self._parts:
+            base = self._delay(np.array([th[di]], self.dtype)).astype(complex, copy=False) * fixed
+            # the channel's own factors other than G: (parameter, l, dl/dp or None)
+            rows = [(di, -s, None)]
+            if ti is not None:
+                lag = 1 / (1 + th[ti] * s)
+                base *= lag
+                l_lag = -s * lag
+                rows.append((ti, l_lag, l_lag * l_lag))
+            if pi is not None:
+                wl = th[pi]
+                lp, lp_den = lowpass_response(wl, s)
+                base *= lp
+                b_l = (2 * LOWPASS_ZETA * s + 2 * wl) / lp_den
+                rows.append((pi, 2 / wl - b_l, -2 / wl**2 - 2 / lp_den + b_l * b_l))
+            base *= hnm  # y / G
+            base *= wts  # weights x y / G
+            k = th[gi]
+            zg = [(gi, base * (1 + th[li] * s) if li is not None else base)]
+            zy = zg[0][1] * k  # weights x y
+            if li is not None:
+                zg.append((li, base * (k * s)))
+            total += zy
+            for a, (ia, la, dla) in enumerate(rows):
+                lz = la * zy
+                for b in range(a, len(rows)):
+                    v = dot(lz, rows[b][1])
+                    if b == a and dla is not None:
+                        v += dot(zy, dla)
+                    add(ia, rows[b][0], v, a != b)
+                for inm, lnm in nm_rows:
+                    add(ia, inm, dot(lz, lnm))
+            # the gain and the lead against every other factor, and against each other
+            for g, zgi in zg:
+                for ia, la, _ in rows + [(i, l, None) for i, l in nm_rows]:
+                    add(g, ia, dot(la, zgi))
+            if li is not None:
+                add(gi, li, dot(base, s))
+        # H_nm's second derivatives, once with the whole output: with q = (d den/d omega_nm)/den and
+        # t = s/den, l_w^2 + dl_w/dw = 2/w^2 - 4q/w + 2q^2 - 2/den, l_w l_z + dl_w/dz = -6t + 4wqt,
+        # l_z^2 + dl_z/dz = 8 w^2 t^2
+        tq, tt = total * q, total * t
+        s_1, s_e, s_q, s_qq = total.sum(), dot(total, e), tq.sum(), dot(tq, q)
+        s_t, s_qt, s_tt = tt.sum(), dot(tq, t), dot(tt, t)
+        add(self._w, self._w, 2 / w**2 * s_1 - 4 / w * s_q + 2 * s_qq - 2 * s_e, False)
+        add(self._w, self._z, -6 * s_t + 4 * w * s_qt)
+        add(self._z, self._z, 8 * w * w * s_tt, False)
+        return out
+
 
 def next_fast_len(target: int, real: bool = False) -> int:
     """``scipy.fft.next_fast_len``: the smallest length >= target whose prime factors are 2, 3, 5

@@ -316,3 +316,112 @@ def test_fast_search_finds_the_best_basin_on_hard_paper_study_records(condition,
     assert ok
     assert cost <= float(truth.cost(t_theta)) * (1 + 1e-6)
     assert cost <= stored * (1 + 1e-6)
+
+
+def _cost_hessian_fd(problem, theta):
+    """Central differences of the analytic gradient of sum r^2 (-2 J^T r)."""
+    m = problem.model
+    p = theta.size
+    out = np.zeros((p, p))
+    for b in range(p):
+        h = 1e-5 * max(abs(theta[b]), 1e-2 * (m.upper[b] - m.lower[b]))
+        up, dn = theta.copy(), theta.copy()
+        up[b] += h
+        dn[b] -= h
+        out[:, b] = (-2 * problem.jacobian_rows(up) @ problem.residuals(up)
+                     + 2 * problem.jacobian_rows(dn) @ problem.residuals(dn)) / (2 * h)
+    return out
+
+
+@pytest.fixture(scope="module")
+def hessian_records():
+    rec = simulate(RunConfig(seed=5))
+    n = rec.n - 1  # an odd length: a periodic problem's FFT has no Nyquist bin
+    odd = DataRecord(t=rec.t[1:], ft=rec.ft[1:], fd=rec.fd[1:], e=rec.e[1:], x=rec.x[1:], u=rec.u[1:],
+                     metadata={"measurement_window": n / rec.fs})
+    return rec, odd
+
+
+def _linear_models():
+    from test_models import _linear_models as models
+
+    return models()
+
+
+@pytest.mark.parametrize("variant", ["zero", "fs/8", "fs/4", "periodic", "periodic, odd"])
+@pytest.mark.parametrize("name", sorted(_linear_models()))
+def test_cost_hessian_is_the_gradients_derivative(hessian_records, name, variant):
+    """The cost sum r^2 (r = u - u_hat) has the Hessian 2 (J^T J - curvature): checked against central
+    differences of its analytic gradient -2 J^T r, for every preset and LTI effect extension, on
+    zero-padded, decimated (own FFT length and spectra) and periodic problems (even and odd FFT
+    lengths). Away from the optimum (the nominal point moved by up to 5 % of each range), so the
+    residual term is large. Differences with h = 1e-5 of the value (or 1e-2 of the range):
+    truncation ~1e-10, rounding ~1e-10 of the scale sqrt(A_aa A_bb), A = J^T J (measured: at most
+    5e-8); 1e-6 is far below a wrong term (the curvature is 0.1-5 x J^T J here)."""
+    rec, odd = hessian_records
+    m = _linear_models()[name]
+    if variant == "periodic, odd":
+        problem = Problem(odd, m)
+        assert problem.initial == "periodic" and problem.nfft % 2 == 1
+    elif variant == "periodic":
+        problem = Problem(rec, m, initial="periodic")
+        assert problem.nfft == problem.n and problem.nfft % 2 == 0
+    else:
+        problem = Problem(rec, m)
+        problem = problem.decimated({"zero": 1, "fs/8": 8, "fs/4": 4}[variant])
+    rng = np.random.default_rng(len(name))
+    theta = np.clip(m.nominal + 0.05 * (m.upper - m.lower) * rng.uniform(-1, 1, m.nominal.size),
+                    m.lower + 0.01 * (m.upper - m.lower), m.upper)
+    rows = problem.jacobian_rows(theta)
+    a = rows @ rows.T
+    got = 2 * (a - problem.curvature(theta))
+    fd = _cost_hessian_fd(problem, theta)
+    scale = np.sqrt(np.outer(np.diag(a), np.diag(a)))
+    err = np.abs(got - fd) / (2 * scale)
+    assert err.max() < 1e-6, f"worst {err.max():.1e} at {np.unravel_index(err.argmax(), err.shape)}"
+
+
+def test_curvature_of_a_single_precision_problem_is_the_double_ones():
+    """A float32 problem's curvature, computed in double from its float32 spectra and residuals:
+    equal to the double problem's to float32 rounding of the data (measured: at most 3e-6 of
+    sqrt(A_aa A_bb)); 1e-5."""
+    rec = simulate(RunConfig(seed=5))
+    for name in ("pool2011", "visual-leadlag"):
+        m = get_model(name)
+        problem = Problem(rec, m)
+        theta = m.nominal
+        rows = problem.jacobian_rows(theta)
+        d = np.sqrt(np.diag(rows @ rows.T))
+        single = problem.single()
+        assert single.evaluator.dtype == np.float32
+        got = single.curvature(theta)
+        assert got.dtype == np.float64
+        assert np.abs(got - problem.curvature(theta)).max() / np.outer(d, d).max() < 1e-5
+
+
+def test_curvature_needs_a_linear_model():
+    from pilotsim.effects import EffectContext, extend_model
+
+    m = extend_model(get_model("pool2011"), ["gain_drift"], EffectContext())
+    problem = Problem(simulate(RunConfig(seed=1)), m)
+    with pytest.raises(PilotsimError, match="not linear"):
+        problem.curvature(m.nominal)
+
+
+@pytest.mark.parametrize("target", [None, ForcingSpec(name="ramp", params={"rate": 0.5})])
+def test_newton_and_gauss_newton_solves_meet_at_the_same_optimum(target):
+    """The exact-Hessian solve and the Gauss-Newton one, from the same start (the truth moved by 5 %
+    of each range), reach one optimum: costs equal to the solves' tolerance (1e-10 relative in the
+    predicted decrease; 1e-9 here), parameters to 1e-4 relative; both converged."""
+    from pilotsim.identify.fast import solve
+
+    m = get_model("pool2011")
+    rec = simulate(RunConfig(seed=11) if target is None else RunConfig(seed=11, target=target))
+    start = np.clip(m.nominal + 0.05 * (m.upper - m.lower) * np.random.default_rng(2).uniform(-1, 1, 7),
+                    m.lower, m.upper)
+    a, b = Problem(rec, m), Problem(rec, m)
+    ta, ca = solve(a, start, newton=True)
+    tb, cb = solve(b, start, newton=False)
+    assert ca and cb
+    assert float(a.cost(ta)) == pytest.approx(float(b.cost(tb)), rel=1e-9)
+    np.testing.assert_allclose(ta, tb, rtol=1e-4, atol=1e-6)

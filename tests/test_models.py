@@ -129,3 +129,43 @@ def test_linear_evaluator_is_the_responses_times_the_inputs(name):
             rebuilt = rebuilt + k[ch.gain] * thetas[:, m.index[ch.lead], None] * basis[j]
             j += 1
     np.testing.assert_allclose(rebuilt, expect, rtol=0, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("name", sorted(_linear_models()))
+def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
+    # independent route: central differences of the analytic Jacobian (its own tests check it
+    # against differences of the response), contracted with the same weights. Central differences
+    # with h = 1e-6 of the value (or 1e-2 of the range): truncation ~1e-12, rounding ~1e-10 of the
+    # derivative's scale, more near a light resonance (measured: at most 1.2e-8), so 1e-7 of the
+    # row/column scale is a wrong or missing term, not noise (a wrong term is of order 1). Points include a zero gain and a zero lead/lag (edges of the bounds) and light damping.
+    from pilotsim.models import LinearEvaluator
+
+    m = _linear_models()[name]
+    rng = np.random.default_rng(7)
+    omega = np.linspace(0.0, 60.0, 301)
+    spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}
+    ev = LinearEvaluator(m, omega, spectra)
+    weights = rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size)
+    thetas = m.lower + rng.random((3, len(m.names))) * (m.upper - m.lower)
+    thetas[:, m.index["omega_nm"]] = np.clip(thetas[:, m.index["omega_nm"]], 6.0, None)
+    edge = thetas[0].copy()
+    for ch in m.channels[:1]:
+        edge[m.index[ch.gain]] = 0.0
+        for slot in (ch.lead, ch.lag):
+            if slot:
+                edge[m.index[slot]] = 0.0
+    edge[m.index["zeta_nm"]] = 0.05  # (at 0 the resonance is a pole on the grid: differences fail there)
+    p = len(m.names)
+    for theta in list(thetas) + [edge]:
+        got = ev.curvature(theta, weights)
+        fd = np.zeros((p, p))
+        for b in range(p):
+            h = 1e-6 * max(abs(theta[b]), 1e-2 * (m.upper[b] - m.lower[b]))
+            up, dn = theta.copy(), theta.copy()
+            up[b] += h
+            dn[b] -= h
+            fd[:, b] = ((ev.jacobian(up) - ev.jacobian(dn)) / (2 * h) @ weights).real
+        row = np.abs(fd).max(axis=1) + 1e-300
+        err = np.abs(got - fd) / np.sqrt(np.outer(row, row))
+        assert err.max() < 1e-7, f"{name} at {theta}: worst {err.max():.1e} at {np.unravel_index(err.argmax(), err.shape)}"
+        assert np.array_equal(got, got.T)

@@ -144,18 +144,26 @@ def _damping_update(lam: np.ndarray, nu: np.ndarray, accepted: np.ndarray, rho: 
 
 
 def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float = 1e-10,
-          xtol: float = 1e-9) -> tuple[np.ndarray, bool]:
-    """The final local solve: Levenberg-Marquardt with the analytic Jacobian, bound constraints by
-    an active set (a parameter at a bound whose gradient points outwards is held there), the step
-    projected onto the bounds and Nielsen's damping rule. Returns (theta, converged).
+          xtol: float = 1e-9, newton: bool = True) -> tuple[np.ndarray, bool]:
+    """The final local solve: Levenberg-Marquardt with the analytic derivatives, bound constraints
+    by an active set (a parameter at a bound whose gradient points outwards is held there), the
+    step projected onto the bounds and Nielsen's damping rule. Returns (theta, converged).
 
-    Converged, at theta: the undamped Gauss-Newton step over the free parameters predicts a decrease
-    of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it by less
-    than that; or an accepted step moved no parameter by more than ``xtol`` relative; or no damping
-    lowers the cost any more (a minimum to rounding). A step that lowers the cost by little while
-    the damping is high is creeping along a valley, not converged; it goes on."""
+    The quadratic model is the cost's exact Hessian, J^T J - sum_t r_t d^2 u_hat_t / d theta^2
+    (``Problem.curvature``; ``newton``, for a linear model), where it is positive definite over the
+    free parameters, and J^T J (Gauss-Newton) where it is not; the damping is lam x diag(J^T J).
+    The residuals are far from zero (remnant), so Gauss-Newton converges only linearly; with the
+    exact Hessian the last steps converge quadratically. ``newton=False`` (and any non-linear
+    model): Gauss-Newton throughout.
+
+    Converged, at theta: the undamped step of that model over the free parameters predicts a
+    decrease of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it
+    by less than that; or an accepted step moved no parameter by more than ``xtol`` relative; or no
+    damping lowers the cost any more (a minimum to rounding). A step that lowers the cost by little
+    while the damping is high is creeping along a valley, not converged; it goes on."""
     model = problem.model
     lo, hi = model.lower, model.upper
+    newton = newton and problem.evaluator is not None
     theta = np.clip(np.asarray(theta0, float), lo, hi)
     r = problem.residuals(theta)
     cost = float(r @ r)
@@ -171,20 +179,29 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
             free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
             af, gf = a[np.ix_(free, free)], g[free]
             d = np.diag(af)
+            ridge = np.diag(1e-12 * d.sum() * np.ones_like(d))
+            h, hf = a, af
+            if newton:
+                hn = a - problem.curvature(theta, r)
+                try:
+                    np.linalg.cholesky(hn[np.ix_(free, free)] + ridge)
+                    h, hf = hn, hn[np.ix_(free, free)]
+                except np.linalg.LinAlgError:  # not positive definite here: Gauss-Newton
+                    pass
             try:
-                gn = np.linalg.solve(af + np.diag(1e-12 * d.sum() * np.ones_like(d)), gf)
+                full = np.linalg.solve(hf + ridge, gf)
             except np.linalg.LinAlgError:
                 return theta, False
-            if float(gf @ gn) <= ftol * cost:  # the full Gauss-Newton step's predicted decrease
+            if float(gf @ full) <= ftol * cost:  # the undamped step's predicted decrease
                 return theta, True
         step = np.zeros(p)
         try:
-            step[free] = np.linalg.solve(af + np.diag(lam[0] * d + 1e-12 * d.sum()), gf)
+            step[free] = np.linalg.solve(hf + np.diag(lam[0] * d + 1e-12 * d.sum()), gf)
         except np.linalg.LinAlgError:
             return theta, False
         trial = np.clip(theta + step, lo, hi)
         dlt = trial - theta
-        predicted = 2 * g @ dlt - dlt @ a @ dlt
+        predicted = 2 * g @ dlt - dlt @ h @ dlt
         r_new = problem.residuals(trial)
         c_new = float(r_new @ r_new)
         accepted = c_new < cost

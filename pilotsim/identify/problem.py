@@ -197,6 +197,30 @@ class Problem:
 
         return self._remembered("j", theta, rows) if theta.ndim == 1 else rows()
 
+    def curvature(self, theta: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
+        """sum_t r_t d^2 u_hat_t / d theta d theta^T over the window, shape (p, p), in double
+        precision: the term of the cost's Hessian that Gauss-Newton leaves out. With the cost
+        sum r^2 (r = u - u_hat, the Jacobian J = d u_hat / d theta), its Hessian is
+        2 (J^T J - curvature). ``r``, if given, is this theta's window residuals.
+
+        No inverse FFT: with rho the window residual zero-padded to the FFT length (in place in
+        the window) and P its rfft, sum_n rho_n irfft(X)_n = (1/nfft) Re sum_k c_k conj(P_k) X_k,
+        c_k = 2 except at 0 and at the Nyquist bin of an even length (Parseval), so each second
+        derivative of the spectrum costs one product over the bins
+        (``LinearEvaluator.curvature``). Linear models only (others: PilotsimError)."""
+        if self.evaluator is None:
+            raise PilotsimError(f"model {self.model.name!r} is not linear time-invariant: no analytic curvature")
+        theta = np.asarray(theta, float)
+        r = self.residuals(theta) if r is None else r
+        rho = np.zeros(self.nfft)
+        rho[self.start:self.n] = r
+        weights = np.conj(sfft.rfft(rho))
+        weights[1:] *= 2
+        if self.nfft % 2 == 0:
+            weights[-1] /= 2
+        weights /= self.nfft
+        return self.evaluator.curvature(theta, weights)
+
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
         """Central differences, for models with a drift or a saturation (not analytic there)."""
         if theta.ndim != 1:
