@@ -119,7 +119,8 @@ def main() -> None:
             total += a[:, 2]
             label = "full" if level == 1 else f"fs/{level}"
             print(f"{v:>14} {label:>6} {np.median(a[:, 0]):5.1f} ({a[:, 0].mean():4.2f}) "
-                  f"{np.median(a[:, 1]):5.1f} ({a[:, 1].mean():4.2f}) {1e3 * np.median(a[:, 2]):6.2f} ({1e3 * a[:, 2].mean():5.2f})")
+                  f"{np.median(a[:, 1]):5.1f} ({a[:, 1].mean():4.2f}) "
+                  f"{1e3 * np.median(a[:, 2]):6.2f} ({1e3 * a[:, 2].mean():5.2f}) max {a[:, 0].max():.0f}")
         c = np.array(out[v]["cost"])
         rel = (c - ref) / ref
         print(f"{v:>14} {'all':>6} {'':>25} {1e3 * np.median(total):6.2f} ({1e3 * total.mean():5.2f})   "

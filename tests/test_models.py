@@ -137,7 +137,8 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
     # against differences of the response), contracted with the same weights. Central differences
     # with h = 1e-6 of the value (or 1e-2 of the range): truncation ~1e-12, rounding ~1e-10 of the
     # derivative's scale, more near a light resonance (measured: at most 1.2e-8), so 1e-7 of the
-    # row/column scale is a wrong or missing term, not noise (a wrong term is of order 1). Points include a zero gain and a zero lead/lag (edges of the bounds) and light damping.
+    # row/column scale is a wrong or missing term, not noise (a wrong term is of order 1). Points
+    # include a zero gain and a zero lead/lag (edges of the bounds) and light damping.
     from pilotsim.models import LinearEvaluator
 
     m = _linear_models()[name]
@@ -167,5 +168,6 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
             fd[:, b] = ((ev.jacobian(up) - ev.jacobian(dn)) / (2 * h) @ weights).real
         row = np.abs(fd).max(axis=1) + 1e-300
         err = np.abs(got - fd) / np.sqrt(np.outer(row, row))
-        assert err.max() < 1e-7, f"{name} at {theta}: worst {err.max():.1e} at {np.unravel_index(err.argmax(), err.shape)}"
+        worst = np.unravel_index(err.argmax(), err.shape)
+        assert err.max() < 1e-7, f"{name} at {theta}: worst {err.max():.1e} at {worst}"
         assert np.array_equal(got, got.T)

@@ -13,12 +13,12 @@
    basin (motion gain and delay) is often reached last, from a start that looked worse at first.
 3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
    its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed). The
-   lowest point is then solved to convergence on that coarse problem, on the problem decimated 4
-   times, and on the full problem, whose cost is the one reported (``solve``: Levenberg-Marquardt
-   with an active set for the bounds); each level starts next to its optimum, so the expensive
-   full-rate Jacobian is needed only a few times. ``refine``, scipy's trust-region reflective
-   solver, reaches the same optimum more slowly and is kept for callers that want scipy's result
-   object.
+   lowest point is then solved to convergence on the full problem, whose cost is the one reported
+   (``solve``: Levenberg-Marquardt on the cost's exact Hessian, with an active set for the bounds):
+   it converges quadratically, so it needs about three of the expensive full-rate Jacobians (the
+   Gauss-Newton solve, linear here, went through fs/8 and fs/4 first: ``solve_levels``).
+   ``refine``, scipy's trust-region reflective solver, reaches the same optimum more slowly and is
+   kept for callers that want scipy's result object.
 
 The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra, sensors
 and signs multiplied once per problem; derivatives from the channel outputs).
@@ -340,11 +340,17 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
     return solve(problem, theta)
 
 
-def solve_levels(problem: Problem, q: int) -> list[int]:
-    """Decimation factors of the intermediate solves, coarsest first: q, then q/2 while it is at
-    least 4 and the problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest
-    omega_nm)."""
-    out = []
+def solve_levels(problem: Problem, q: int, newton: bool = True) -> list[int]:
+    """Decimation factors of the intermediate solves before the full-rate one, coarsest first.
+
+    With the exact-Hessian solve (``newton``, the default): none. From the search's best point the
+    full-rate Newton solve converges in about 3 Jacobians; solving first at fs/8 and fs/4 saves it
+    less than one and costs more than that saves (``benchmarks/bench_solve.py``). With Gauss-Newton
+    (``newton=False``), whose convergence is only linear: q, then q/2 while it is at least 4 and the
+    problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest omega_nm)."""
+    out: list[int] = []
+    if newton and problem.evaluator is not None:
+        return out
     while q >= 4 and problem.decimation_factor(q) == q:
         out.append(q)
         q //= 2
