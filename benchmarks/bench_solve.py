@@ -63,8 +63,16 @@ def main() -> None:
         counts["curv", self.omega.size] += 1
         return curv(self, theta, weights)
 
+    both = LinearEvaluator.jacobian_and_curvature
+
+    def counting_both(self, theta, weights):
+        counts["jac", self.omega.size] += 1
+        counts["curv", self.omega.size] += 1
+        return both(self, theta, weights)
+
     LinearEvaluator.jacobian = counting_jacobian
     LinearEvaluator.curvature = counting_curvature
+    LinearEvaluator.jacobian_and_curvature = counting_both
 
     with Store.open(args.reference) as s:
         config = SweepConfig.from_store(s.meta("config"))

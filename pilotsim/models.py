@@ -587,6 +587,21 @@ class LinearEvaluator:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         """d U_hat / d theta, shape theta.shape[:-1] + (n_params,) + omega.shape."""
+        return self._jacobian(theta)[0]
+
+    def jacobian_and_curvature(self, theta: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(jacobian(theta), curvature(theta, weights))`` for one theta, the same numbers, with
+        the channel outputs and H_nm computed once for both (double-precision evaluators; others
+        compute the two apart)."""
+        theta = np.asarray(theta, float)
+        if theta.ndim != 1 or self.dtype != np.float64:
+            return self.jacobian(theta), self.curvature(theta, weights)
+        jac, shared = self._jacobian(theta, keep=True)
+        return jac, self._curvature(theta, weights, shared)
+
+    def _jacobian(self, theta: np.ndarray, keep: bool = False):
+        """(d U_hat / d theta, and with ``keep`` (1/den of H_nm, each channel's output per unit
+        gain-and-lead) for ``_curvature``)."""
         theta = np.asarray(theta, float).astype(self.dtype, copy=False)
         s = self.s
         inv, w, z = self._inverse_den(theta)
@@ -602,10 +617,13 @@ class LinearEvaluator:
                 written.add(row)
 
         total = None
+        kept = []
         for part in self._parts:
             gi, di, li, ti, pi, _ = part
             base = self._base(theta, part)
             base *= hnm
+            if keep:
+                kept.append(base)  # read only from here on
             k = theta[..., gi, None]
             if li is not None:
                 sb = base * s
@@ -634,7 +652,7 @@ class LinearEvaluator:
         put(self._z, t_inv * (-2 * w * s))
         for row in set(range(self.n_params)) - written:
             out[..., row, :] = 0.0
-        return out
+        return out, ((inv, kept) if keep else None)
 
     def curvature(self, theta: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Re sum_k weights_k d^2 U_hat_k / d theta_a d theta_b for one theta: the second derivatives
@@ -649,6 +667,11 @@ class LinearEvaluator:
         for a gain or lead and a factor, s y/G for the gain and the lead (d^2 G/dK^2 = d^2 G/dT^2 = 0).
         H_nm is shared, so its own second derivatives are contracted once, with the whole output.
         A parameter in several slots (channels) sums its slots' terms."""
+        return self._curvature(theta, weights, None)
+
+    def _curvature(self, theta: np.ndarray, weights: np.ndarray, shared) -> np.ndarray:
+        """``curvature``; ``shared``: None, or (1/den, the channels' outputs per unit gain-and-lead)
+        from ``_jacobian`` at the same theta (double precision)."""
         theta = np.asarray(theta, float)
         if theta.ndim != 1:
             raise ValueError("curvature: one parameter vector at a time")
@@ -659,15 +682,18 @@ class LinearEvaluator:
         wts = np.asarray(weights, complex)
         th = theta.astype(self.dtype).astype(float)  # the point the evaluator's other methods see
         w, z = th[self._w], th[self._z]
-        den = np.empty(om.shape, complex)
-        den.real = w * w - om2
-        den.imag = (2 * z * w) * om
-        e = 1 / den
+        if shared is None:
+            den = np.empty(om.shape, complex)
+            den.real = w * w - om2
+            den.imag = (2 * z * w) * om
+            e = 1 / den
+        else:
+            e, kept = shared
         q = ((2 * z) * s + 2 * w) * e  # (d den / d omega_nm) / den
         t = s * e
         l_w = 2 / w - q  # d log H_nm / d omega_nm
         l_z = (-2 * w) * t  # d log H_nm / d zeta_nm
-        hnm = (w * w) * e
+        hnm = (w * w) * e if shared is None else None
         nm_rows = ((self._w, l_w), (self._z, l_z))
         out = np.zeros((self.n_params, self.n_params))
 
@@ -681,23 +707,29 @@ class LinearEvaluator:
         # 1-D arrays, is several times slower)
         dot = np.dot
         total = np.zeros(om.shape, complex)  # weights x U_hat
-        for gi, di, li, ti, pi, fixed in self._parts:
-            base = self._delay(np.array([th[di]], self.dtype)).astype(complex, copy=False) * fixed
+        for n, (gi, di, li, ti, pi, fixed) in enumerate(self._parts):
+            if shared is None:
+                base = self._delay(np.array([th[di]], self.dtype)).astype(complex, copy=False) * fixed
             # the channel's own factors other than G: (parameter, l, dl/dp or None)
             rows = [(di, -s, None)]
             if ti is not None:
                 lag = 1 / (1 + th[ti] * s)
-                base *= lag
+                if shared is None:
+                    base *= lag
                 l_lag = -s * lag
                 rows.append((ti, l_lag, l_lag * l_lag))
             if pi is not None:
                 wl = th[pi]
                 lp, lp_den = lowpass_response(wl, s)
-                base *= lp
+                if shared is None:
+                    base *= lp
                 b_l = (2 * LOWPASS_ZETA * s + 2 * wl) / lp_den
                 rows.append((pi, 2 / wl - b_l, -2 / wl**2 - 2 / lp_den + b_l * b_l))
-            base *= hnm  # y / G
-            base *= wts  # weights x y / G
+            if shared is None:
+                base *= hnm  # y / G
+                base *= wts  # weights x y / G
+            else:
+                base = kept[n] * wts
             k = th[gi]
             zg = [(gi, base * (1 + th[li] * s) if li is not None else base)]
             zy = zg[0][1] * k  # weights x y

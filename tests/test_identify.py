@@ -360,15 +360,18 @@ def test_cost_hessian_is_the_gradients_derivative(hessian_records, name, variant
     5e-8); 1e-6 is far below a wrong term (the curvature is 0.1-5 x J^T J here)."""
     rec, odd = hessian_records
     m = _linear_models()[name]
-    if variant == "periodic, odd":
-        problem = Problem(odd, m)
-        assert problem.initial == "periodic" and problem.nfft % 2 == 1
-    elif variant == "periodic":
-        problem = Problem(rec, m, initial="periodic")
-        assert problem.nfft == problem.n and problem.nfft % 2 == 0
-    else:
-        problem = Problem(rec, m)
-        problem = problem.decimated({"zero": 1, "fs/8": 8, "fs/4": 4}[variant])
+
+    def make() -> Problem:
+        if variant == "periodic, odd":
+            return Problem(odd, m)
+        if variant == "periodic":
+            return Problem(rec, m, initial="periodic")
+        return Problem(rec, m).decimated({"zero": 1, "fs/8": 8, "fs/4": 4}[variant])
+
+    problem = make()
+    if variant.startswith("periodic"):
+        assert problem.initial == "periodic" and problem.nfft == problem.n
+        assert problem.nfft % 2 == (variant == "periodic, odd")
     rng = np.random.default_rng(len(name))
     theta = np.clip(m.nominal + 0.05 * (m.upper - m.lower) * rng.uniform(-1, 1, m.nominal.size),
                     m.lower + 0.01 * (m.upper - m.lower), m.upper)
@@ -379,6 +382,10 @@ def test_cost_hessian_is_the_gradients_derivative(hessian_records, name, variant
     scale = np.sqrt(np.outer(np.diag(a), np.diag(a)))
     err = np.abs(got - fd) / (2 * scale)
     assert err.max() < 1e-6, f"worst {err.max():.1e} at {np.unravel_index(err.argmax(), err.shape)}"
+    # the one-pass route the solve uses: the same numbers to rounding
+    rows2, c2 = make().jacobian_rows_and_curvature(theta)
+    np.testing.assert_allclose(rows2, rows, rtol=0, atol=1e-12 * np.abs(rows).max())
+    np.testing.assert_allclose(c2, problem.curvature(theta), rtol=0, atol=1e-12 * scale.max())
 
 
 def test_curvature_of_a_single_precision_problem_is_the_double_ones():

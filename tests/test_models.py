@@ -171,3 +171,7 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
         worst = np.unravel_index(err.argmax(), err.shape)
         assert err.max() < 1e-7, f"{name} at {theta}: worst {err.max():.1e} at {worst}"
         assert np.array_equal(got, got.T)
+        # the shared-products route: the same numbers to rounding (1e-12 of the scale)
+        jac, both = ev.jacobian_and_curvature(theta, weights)
+        np.testing.assert_allclose(jac, ev.jacobian(theta), rtol=0, atol=1e-12 * np.abs(jac).max())
+        np.testing.assert_allclose(both, got, rtol=0, atol=1e-12 * np.abs(got).max(), err_msg=name)

@@ -172,7 +172,10 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
     fresh = False
     for _ in range(max_iter):
         if not fresh:
-            rows = problem.jacobian_rows(theta)  # J^T, (p, N)
+            if newton:
+                rows, curvature = problem.jacobian_rows_and_curvature(theta, r)  # J^T, (p, N)
+            else:
+                rows = problem.jacobian_rows(theta)
             a = rows @ rows.T
             g = rows @ r  # descent direction of the cost is +g (r = u - u_hat)
             fresh = True
@@ -182,7 +185,7 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
             ridge = np.diag(1e-12 * d.sum() * np.ones_like(d))
             h, hf = a, af
             if newton:
-                hn = a - problem.curvature(theta, r)
+                hn = a - curvature
                 try:
                     np.linalg.cholesky(hn[np.ix_(free, free)] + ridge)
                     h, hf = hn, hn[np.ix_(free, free)]

@@ -208,9 +208,33 @@ class Problem:
         c_k = 2 except at 0 and at the Nyquist bin of an even length (Parseval), so each second
         derivative of the spectrum costs one product over the bins
         (``LinearEvaluator.curvature``). Linear models only (others: PilotsimError)."""
-        if self.evaluator is None:
-            raise PilotsimError(f"model {self.model.name!r} is not linear time-invariant: no analytic curvature")
         theta = np.asarray(theta, float)
+        weights = self._curvature_weights(theta, r)
+        return self.evaluator.curvature(theta, weights)
+
+    def jacobian_rows_and_curvature(self, theta: np.ndarray, r: np.ndarray | None = None
+                                    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(jacobian_rows(theta), curvature(theta, r))`` for one theta, the same numbers, with the
+        model's channel outputs computed once for both (``LinearEvaluator.jacobian_and_curvature``);
+        the Jacobian is remembered as ``jacobian_rows`` remembers it. Linear models only."""
+        theta = np.asarray(theta, float)
+        weights = self._curvature_weights(theta, r)
+        curvature = []
+
+        def rows() -> np.ndarray:
+            self.count_evaluations(theta.size)
+            jac, c = self.evaluator.jacobian_and_curvature(theta, weights)
+            curvature.append(c)
+            return self.to_time(jac)
+
+        out = self._remembered("j", theta, rows)
+        return out, curvature[0] if curvature else self.evaluator.curvature(theta, weights)
+
+    def _curvature_weights(self, theta: np.ndarray, r: np.ndarray | None) -> np.ndarray:
+        """conj(rfft(window residual, zero-padded)) x (1 at 0 and Nyquist, else 2) / nfft."""
+        if self.evaluator is None or theta.ndim != 1:
+            raise PilotsimError(f"model {self.model.name!r} is not linear time-invariant: no analytic curvature"
+                                if self.evaluator is None else "curvature: one parameter vector at a time")
         r = self.residuals(theta) if r is None else r
         rho = np.zeros(self.nfft)
         rho[self.start:self.n] = r
@@ -219,7 +243,7 @@ class Problem:
         if self.nfft % 2 == 0:
             weights[-1] /= 2
         weights /= self.nfft
-        return self.evaluator.curvature(theta, weights)
+        return weights
 
     def _jacobian_fd(self, theta: np.ndarray) -> np.ndarray:
         """Central differences, for models with a drift or a saturation (not analytic there)."""
