@@ -25,12 +25,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# name: (solve levels, coarsest first (1 = full rate), newton)
+# name: (solve levels, coarsest first (1 = full rate; "4:1": one iteration at fs/4), newton)
 VARIANTS = {
     "gn 8-4-1": ((8, 4, 1), False),
     "newton 8-4-1": ((8, 4, 1), True),
     "newton 8-1": ((8, 1), True),
     "newton 4-1": ((4, 1), True),
+    "newton 4:1-1": (("4:1", 1), True),
+    "newton 8:1-1": (("8:1", 1), True),
     "newton 1": ((1,), True),
 }
 
@@ -102,10 +104,12 @@ def main() -> None:
                     coarse = full.decimated(q)  # made before the solves in fit_fast, too
                     theta = start
                     for level in levels:
+                        factor, _, iters = str(level).partition(":")
+                        factor = int(factor)
                         counts.clear()
                         c0 = time.process_time()
-                        pr = full if level == 1 else coarse if level == q else full.decimated(level)
-                        theta, ok = fast.solve(pr, theta, newton=newton)
+                        pr = full if factor == 1 else coarse if factor == q else full.decimated(factor)
+                        theta, ok = fast.solve(pr, theta, newton=newton, **({"max_iter": int(iters)} if iters else {}))
                         cpu = time.process_time() - c0
                         m = pr.evaluator.omega.size
                         row = [counts["jac", m], counts["curv", m], cpu]
@@ -126,6 +130,7 @@ def main() -> None:
             a = np.array(out[v]["levels"][level])
             total += a[:, 2]
             label = "full" if level == 1 else f"fs/{level}"
+            label = label.replace(":1", " x1")
             print(f"{v:>14} {label:>6} {np.median(a[:, 0]):5.1f} ({a[:, 0].mean():4.2f}) "
                   f"{np.median(a[:, 1]):5.1f} ({a[:, 1].mean():4.2f}) "
                   f"{1e3 * np.median(a[:, 2]):6.2f} ({1e3 * a[:, 2].mean():5.2f}) max {a[:, 0].max():.0f}")
