@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # name: (solve levels, coarsest first (1 = full rate; "4:1": one iteration at fs/4), newton)
 VARIANTS = {
     "gn 8-4-1": ((8, 4, 1), False),
+    "gn 1": ((1,), False),
     "newton 8-4-1": ((8, 4, 1), True),
     "newton 8-1": ((8, 1), True),
     "newton 4-1": ((4, 1), True),

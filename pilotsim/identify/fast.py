@@ -41,6 +41,7 @@ N_REFINE = 12  # screened points given a local search on the coarse problem
 SHORT_NFEV = 20  # iterations of that search; the best is then solved to convergence, coarse to fine
 SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
+CURVATURE_REFRESH = 1e-6  # solve: the residual curvature is recomputed after a step that gained more
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
@@ -153,8 +154,11 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
     (``Problem.curvature``; ``newton``, for a linear model), where it is positive definite over the
     free parameters, and J^T J (Gauss-Newton) where it is not; the damping is lam x diag(J^T J).
     The residuals are far from zero (remnant), so Gauss-Newton converges only linearly; with the
-    exact Hessian the last steps converge quadratically. ``newton=False`` (and any non-linear
-    model): Gauss-Newton throughout.
+    exact Hessian the last steps converge quadratically. After a step that lowered the cost by less
+    than ``CURVATURE_REFRESH`` (1e-6) relative, theta has barely moved and the residual term of the
+    last point is kept (the Jacobian, the gradient and so the optimum are always fresh; measured on
+    30 paper records: the same Jacobian count, 2.0 curvatures per solve instead of 2.9).
+    ``newton=False`` (and any non-linear model): Gauss-Newton throughout.
 
     Converged, at theta: the undamped step of that model over the free parameters predicts a
     decrease of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it
@@ -170,9 +174,10 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
     p = theta.size
     lam, nu = np.array([1e-5]), np.array([2.0])
     fresh = False
+    curvature, last_gain = None, np.inf
     for _ in range(max_iter):
         if not fresh:
-            if newton:
+            if newton and (curvature is None or last_gain > CURVATURE_REFRESH):
                 rows, curvature = problem.jacobian_rows_and_curvature(theta, r)  # J^T, (p, N)
             else:
                 rows = problem.jacobian_rows(theta)
@@ -212,7 +217,7 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
         small_damping = lam[0] <= 1e-3
         _damping_update(lam, nu, np.array([accepted]), rho)
         if accepted:
-            rel = (cost - c_new) / cost
+            rel = last_gain = (cost - c_new) / cost
             moved = np.abs(dlt) <= xtol * (np.abs(theta) + xtol)
             theta, r, cost, fresh = trial, r_new, c_new, False
             if (rel < ftol and small_damping) or moved.all():
