@@ -413,6 +413,11 @@ def test_curvature_needs_a_linear_model():
     problem = Problem(simulate(RunConfig(seed=1)), m)
     with pytest.raises(PilotsimError, match="not linear"):
         problem.curvature(m.nominal)
+    # the solve falls back to Gauss-Newton (differenced Jacobian) for such a model
+    from pilotsim.identify.fast import solve
+
+    theta, converged = solve(problem, m.nominal)
+    assert converged and float(problem.cost(theta)) <= float(problem.cost(m.nominal))
 
 
 @pytest.mark.parametrize("target", [None, ForcingSpec(name="ramp", params={"rate": 0.5})])
