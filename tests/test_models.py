@@ -131,7 +131,19 @@ def test_linear_evaluator_is_the_responses_times_the_inputs(name):
     np.testing.assert_allclose(rebuilt, expect, rtol=0, atol=1e-12 * scale)
 
 
-@pytest.mark.parametrize("name", sorted(_linear_models()))
+def _shared_parameter_model():
+    """Two channels sharing their gain and their delay, one with a lag and a low-pass (a parameter
+    in several slots: its second derivatives sum the slots' terms)."""
+    from pilotsim.models import OMEGA_NM, ZETA_NM, Channel, Parameter, PilotModel
+
+    ps = (Parameter("K", 1.0, 0.0, 5.0), Parameter("T_L", 0.5, 0.0, 5.0), Parameter("T_I", 0.3, 0.0, 5.0),
+          Parameter("tau", 0.2, 0.0, 1.0), Parameter("w_lp", 10.0, 2.0, 40.0), OMEGA_NM, ZETA_NM)
+    return PilotModel("shared", "shared gain and delay", ps,
+                      (Channel("e", "K", "tau", lead="T_L"),
+                       Channel("x", "K", "tau", sign=-1.0, lag="T_I", sensor="scc", lowpass="w_lp")))
+
+
+@pytest.mark.parametrize("name", sorted(_linear_models()) + ["shared"])
 def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
     # independent route: central differences of the analytic Jacobian (its own tests check it
     # against differences of the response), contracted with the same weights. Central differences
@@ -141,7 +153,7 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
     # include a zero gain and a zero lead/lag (edges of the bounds) and light damping.
     from pilotsim.models import LinearEvaluator
 
-    m = _linear_models()[name]
+    m = _shared_parameter_model() if name == "shared" else _linear_models()[name]
     rng = np.random.default_rng(7)
     omega = np.linspace(0.0, 60.0, 301)
     spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}
