@@ -232,9 +232,10 @@ class Problem:
 
     def _curvature_weights(self, theta: np.ndarray, r: np.ndarray | None) -> np.ndarray:
         """conj(rfft(window residual, zero-padded)) x (1 at 0 and Nyquist, else 2) / nfft."""
-        if self.evaluator is None or theta.ndim != 1:
-            raise PilotsimError(f"model {self.model.name!r} is not linear time-invariant: no analytic curvature"
-                                if self.evaluator is None else "curvature: one parameter vector at a time")
+        if self.evaluator is None:
+            raise PilotsimError(f"model {self.model.name!r} is not linear time-invariant: no analytic curvature")
+        if theta.ndim != 1:
+            raise ValueError("curvature: one parameter vector at a time")
         r = self.residuals(theta) if r is None else r
         rho = np.zeros(self.nfft)
         rho[self.start:self.n] = r
