@@ -14,15 +14,15 @@
 3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
    its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed) and
    with FFTs about half as long (``Problem.shortened``: the window plus 20 s of impulse response
-   instead of twice the record). The lowest point is then solved to convergence on that coarse
-   problem, on the shortened problem decimated 4 times, and on the full problem, whose cost is
-   the one reported; other basins within ``TIE`` (0.5 %) of the lowest cost go along, level by
-   level, because the coarse cost lacks the high frequencies and can rank close basins the wrong
-   way round (seen on 1-3 of 280 validation records, by 0.003-0.1 %) (``solve``: Levenberg-Marquardt
-   with an active set for the bounds); each level starts next to its optimum, so the expensive
-   full-rate Jacobian is needed only a few times. ``refine``, scipy's trust-region reflective
-   solver, reaches the same optimum more slowly and is kept for callers that want scipy's result
-   object.
+   instead of twice the record). The lowest point is then solved to convergence on the full
+   problem, whose cost is the one reported (``solve``: Levenberg-Marquardt on the cost's exact
+   Hessian, with an active set for the bounds): it converges quadratically, so it needs about
+   three of the expensive full-rate Jacobians (the Gauss-Newton solve, linear here, went through
+   fs/8 and fs/4 first: ``solve_levels``). Other basins within ``TIE`` (0.5 %) of the lowest search
+   cost are solved too and the full problem's cost picks, because the coarse cost lacks the high
+   frequencies and can rank close basins the wrong way round (seen on 1-3 of 280 validation
+   records, by 0.003-0.3 %). ``refine``, scipy's trust-region reflective solver, reaches the same
+   optimum more slowly and is kept for callers that want scipy's result object.
 
 The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra, sensors
 and signs multiplied once per problem; derivatives from the channel outputs).
@@ -47,6 +47,7 @@ SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per st
 SEARCH_DAMPING = 1e-3  # initial Levenberg-Marquardt damping of each search start (relative to diag J^T J)
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
 TIE = 5e-3  # basins this close (relative cost) to the best are all solved on the finer problems
+CURVATURE_REFRESH = 1e-6  # solve: the residual curvature is recomputed after a step that gained more
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
@@ -150,47 +151,71 @@ def _damping_update(lam: np.ndarray, nu: np.ndarray, accepted: np.ndarray, rho: 
 
 
 def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float = 1e-10,
-          xtol: float = 1e-9) -> tuple[np.ndarray, bool]:
-    """The final local solve: Levenberg-Marquardt with the analytic Jacobian, bound constraints by
-    an active set (a parameter at a bound whose gradient points outwards is held there), the step
-    projected onto the bounds and Nielsen's damping rule. Returns (theta, converged).
+          xtol: float = 1e-9, newton: bool = True) -> tuple[np.ndarray, bool]:
+    """The final local solve: Levenberg-Marquardt with the analytic derivatives, bound constraints
+    by an active set (a parameter at a bound whose gradient points outwards is held there), the
+    step projected onto the bounds and Nielsen's damping rule. Returns (theta, converged).
 
-    Converged, at theta: the undamped Gauss-Newton step over the free parameters predicts a decrease
-    of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it by less
-    than that; or an accepted step moved no parameter by more than ``xtol`` relative; or no damping
-    lowers the cost any more (a minimum to rounding). A step that lowers the cost by little while
-    the damping is high is creeping along a valley, not converged; it goes on."""
+    The quadratic model is the cost's exact Hessian, J^T J - sum_t r_t d^2 u_hat_t / d theta^2
+    (``Problem.curvature``; ``newton``, for a linear model), where it is positive definite over the
+    free parameters, and J^T J (Gauss-Newton) where it is not; the damping is lam x diag(J^T J).
+    The residuals are far from zero (remnant), so Gauss-Newton converges only linearly; with the
+    exact Hessian the last steps converge quadratically. After a step that lowered the cost by less
+    than ``CURVATURE_REFRESH`` (1e-6) relative, theta has barely moved and the residual term of the
+    last point is kept (the Jacobian, the gradient and so the optimum are always fresh; measured on
+    30 paper records: the same Jacobian count, 2.0 curvatures per solve instead of 2.9).
+    ``newton=False`` (and any non-linear model): Gauss-Newton throughout.
+
+    Converged, at theta: the undamped step of that model over the free parameters predicts a
+    decrease of the cost below ``ftol`` relative; or a nearly undamped step (lam <= 1e-3) lowered it
+    by less than that; or an accepted step moved no parameter by more than ``xtol`` relative; or no
+    damping lowers the cost any more (a minimum to rounding). A step that lowers the cost by little
+    while the damping is high is creeping along a valley, not converged; it goes on."""
     model = problem.model
     lo, hi = model.lower, model.upper
+    newton = newton and problem.evaluator is not None
     theta = np.clip(np.asarray(theta0, float), lo, hi)
     r = problem.residuals(theta)
     cost = float(r @ r)
     p = theta.size
     lam, nu = np.array([1e-5]), np.array([2.0])
     fresh = False
+    curvature, last_gain = None, np.inf
     for _ in range(max_iter):
         if not fresh:
-            rows = problem.jacobian_rows(theta)  # J^T, (p, N)
+            if newton and (curvature is None or last_gain > CURVATURE_REFRESH):
+                rows, curvature = problem.jacobian_rows_and_curvature(theta, r)  # J^T, (p, N)
+            else:
+                rows = problem.jacobian_rows(theta)
             a = rows @ rows.T
             g = rows @ r  # descent direction of the cost is +g (r = u - u_hat)
             fresh = True
             free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
             af, gf = a[np.ix_(free, free)], g[free]
             d = np.diag(af)
+            ridge = np.diag(1e-12 * d.sum() * np.ones_like(d))
+            h, hf = a, af
+            if newton:
+                hn = a - curvature
+                try:
+                    np.linalg.cholesky(hn[np.ix_(free, free)] + ridge)
+                    h, hf = hn, hn[np.ix_(free, free)]
+                except np.linalg.LinAlgError:  # not positive definite here: Gauss-Newton
+                    pass
             try:
-                gn = np.linalg.solve(af + np.diag(1e-12 * d.sum() * np.ones_like(d)), gf)
+                full = np.linalg.solve(hf + ridge, gf)
             except np.linalg.LinAlgError:
                 return theta, False
-            if float(gf @ gn) <= ftol * cost:  # the full Gauss-Newton step's predicted decrease
+            if float(gf @ full) <= ftol * cost:  # the undamped step's predicted decrease
                 return theta, True
         step = np.zeros(p)
         try:
-            step[free] = np.linalg.solve(af + np.diag(lam[0] * d + 1e-12 * d.sum()), gf)
+            step[free] = np.linalg.solve(hf + np.diag(lam[0] * d + 1e-12 * d.sum()), gf)
         except np.linalg.LinAlgError:
             return theta, False
         trial = np.clip(theta + step, lo, hi)
         dlt = trial - theta
-        predicted = 2 * g @ dlt - dlt @ a @ dlt
+        predicted = 2 * g @ dlt - dlt @ h @ dlt
         r_new = problem.residuals(trial)
         c_new = float(r_new @ r_new)
         accepted = c_new < cost
@@ -198,7 +223,7 @@ def solve(problem: Problem, theta0: np.ndarray, max_iter: int = 100, ftol: float
         small_damping = lam[0] <= 1e-3
         _damping_update(lam, nu, np.array([accepted]), rho)
         if accepted:
-            rel = (cost - c_new) / cost
+            rel = last_gain = (cost - c_new) / cost
             moved = np.abs(dlt) <= xtol * (np.abs(theta) + xtol)
             theta, r, cost, fresh = trial, r_new, c_new, False
             if (rel < ftol and small_damping) or moved.all():
@@ -362,11 +387,17 @@ def _near_best(thetas: np.ndarray, costs: np.ndarray, tol: np.ndarray, tie: floa
     return thetas[keep]
 
 
-def solve_levels(problem: Problem, q: int) -> list[int]:
-    """Decimation factors of the intermediate solves, coarsest first: q, then q/2 while it is at
-    least 4 and the problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest
-    omega_nm)."""
-    out = []
+def solve_levels(problem: Problem, q: int, newton: bool = True) -> list[int]:
+    """Decimation factors of the intermediate solves before the full-rate one, coarsest first.
+
+    With the exact-Hessian solve (``newton``, the default): none. From the search's best point the
+    full-rate Newton solve converges in about 3 Jacobians; solving first at fs/8 and fs/4 saves it
+    less than one and costs more than that saves (``benchmarks/bench_solve.py``). With Gauss-Newton
+    (``newton=False``), whose convergence is only linear: q, then q/2 while it is at least 4 and the
+    problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest omega_nm)."""
+    out: list[int] = []
+    if newton and problem.evaluator is not None:
+        return out
     while q >= 4 and problem.decimation_factor(q) == q:
         out.append(q)
         q //= 2
