@@ -47,6 +47,7 @@ SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per st
 SEARCH_DAMPING = 1e-3  # initial Levenberg-Marquardt damping of each search start (relative to diag J^T J)
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
 TIE = 5e-3  # basins this close (relative cost) to the best are all solved on the finer problems
+TIE_FULL = 5e-4  # ... and those this close at full rate (from their fs/4 optima) solved there
 CURVATURE_REFRESH = 1e-6  # solve: the residual curvature is recomputed after a step that gained more
 DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
@@ -368,6 +369,13 @@ def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
             basins = _near_best(solved, np.array([level_problem.cost(t) for t in solved]), tol, TIE)
         else:
             basins = solved
+    if len(basins) > 1 and not levels:
+        # several close basins and no intermediate solves (the Newton solve): each solved on the
+        # shortened problem at fs/4 (a tenth of a full-rate solve's work), ranked by the full
+        # problem's cost there; only those within TIE_FULL of the best get the full-rate solve
+        mid = short.decimated(short.decimation_factor(4))
+        solved = np.array([solve(mid, theta)[0] for theta in basins])
+        basins = _near_best(solved, np.array([problem.cost(t) for t in solved]), tol, TIE_FULL)
     finals = [solve(problem, theta) for theta in basins]
     if len(finals) == 1:
         return finals[0]
