@@ -19,9 +19,11 @@
    Hessian, with an active set for the bounds): it converges quadratically, so it needs about
    three of the expensive full-rate Jacobians (the Gauss-Newton solve, linear here, went through
    fs/8 and fs/4 first: ``solve_levels``). Other basins within ``TIE`` (0.5 %) of the lowest search
-   cost are solved too and the full problem's cost picks, because the coarse cost lacks the high
-   frequencies and can rank close basins the wrong way round (seen on 1-3 of 280 validation
-   records, by 0.003-0.3 %). ``refine``, scipy's trust-region reflective solver, reaches the same
+   cost go along, because the coarse cost lacks the high frequencies and can rank close basins the
+   wrong way round (with the Newton solve and without this, 1 and 5 of two sets of 280 validation
+   records ended 1e-5 to 3e-3 above the truth-started solve): each is solved on the shortened
+   problem at fs/4, those within ``TIE_FULL`` (0.05 %) of the best full-rate cost there are solved
+   at full rate, and the full problem's cost picks. ``refine``, scipy's trust-region reflective solver, reaches the same
    optimum more slowly and is kept for callers that want scipy's result object.
 
 The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra, sensors
