@@ -15,6 +15,11 @@ simulates records with noise seeds S, S+1, ... and sets beside the prediction th
 per record, all analysis tools only: the first-order linear term theta_0 + E[J^T J]^-1 J^T r at the truth,
 one Gauss-Newton step from the truth, and the converged least-squares fit started at the truth (which is
 what the fast estimator returns in these conditions: identical to 1e-5 over the 100 stored fits of each).
+
+Profile of the expected cost (docs/design.md, "R3.0 tau_m's tail"):
+python benchmarks/bench_design.py --profile R3.0:tau_m [--span 8]
+prints E[sum r^2] along one parameter, every other parameter minimising it (design.Expansion.cost_mean, analysis
+only), at the pseudo-true point +- k predicted std, against the parabola the prediction assumes.
 """
 
 from __future__ import annotations
@@ -41,7 +46,12 @@ def main() -> int:
                     help="conditions to compare (default: the four of the target; e.g. R0.5,R1.0 as a held-out check)")
     ap.add_argument("--decompose", metavar="CONDITION", help="the decomposition of the spread for one condition")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a run setting (--decompose)")
+    ap.add_argument("--profile", metavar="CONDITION:PARAMETER", help="the expected cost's profile along one parameter")
+    ap.add_argument("--span", type=float, default=8.0, help="--profile: out to this many predicted std (default 8)")
     args = ap.parse_args()
+    if args.profile:
+        cond, _, param = args.profile.partition(":")
+        return profile(cond, param, args.span)
     if args.decompose:
         return decompose(args.decompose, args.realizations, args.seed, args.set)
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
@@ -161,6 +171,59 @@ def decompose(condition: str, m: int, seed: int, settings: list[str]) -> int:
               f"{p.std_first / sd:7.3f}   {p.std / sd:7.3f} {p.std / mad:7.3f} {kurt:6.2f}   {(rinv @ mo.m_an)[i]:9.3g} "
               f"{p.bias:9.3g} {x.mean() - th0[i]:9.3g}")
     print(f"curvature ratio {pred.curvature_ratio:.3f}" + (f"; {pred.warning}" if pred.warning else ""))
+    return 0
+
+
+def profile(condition: str, param: str, span: float) -> int:
+    from scipy.optimize import minimize
+
+    from pilotsim.design import moments, pseudo_true
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model
+    from pilotsim.sweep import SweepConfig
+
+    run = SweepConfig(select=[condition]).condition_run(condition)
+    model = build_model(run, parse_controlled_element(run.controlled_element))
+    i = model.names.index(param)
+    mo = moments(run, model)
+    info = mo.r_det + mo.r_nn
+    inv = np.linalg.inv(info)
+    star = pseudo_true(mo.loop, mo.theta, info, np.sqrt(np.diag(inv @ (mo.q_det + mo.q_nn) @ inv)))
+    hinv = np.linalg.inv(star.hessian)
+    sd = np.sqrt(np.diag(hinv @ star.score_covariance @ hinv))
+    free = [j for j in range(sd.size) if j != i]
+    sc = np.sqrt(np.diag(hinv))[free]
+    hs = 2 * star.hessian[np.ix_(free, free)] * np.outer(sc, sc)
+    h0 = np.linalg.inv(hs)
+    f0 = mo.loop.cost_mean(star.theta)
+    print(f"{condition} {param}: expected cost E[sum r^2] along {param}, the other parameters minimising it; "
+          f"pseudo-true {star.theta[i]:.4g}, predicted std {sd[i]:.4g}; parabola = (t - t*)^2 / (H*^-1)_ii")
+    print(f"{'k std':>6s} {param:>9s} {'rise':>9s} {'parabola':>9s} {'ratio':>6s}   " +
+          " ".join(f"{model.names[j]:>8s}" for j in free))
+    rows = {0.0: (0.0, star.theta.copy())}
+    for side in (1, -1):
+        th = star.theta.copy()
+        for k in np.arange(1.0, span + 1e-9):
+            t = star.theta[i] + side * k * sd[i]
+            if not model.lower[i] < t < model.upper[i]:
+                break
+            th = th.copy()
+            th[i] = t
+
+            def fun(z, th=th):
+                x = th.copy()
+                x[free] = z * sc
+                return mo.loop.cost_mean(x), -2 * mo.loop.score_mean(x)[free] * sc
+
+            res = minimize(fun, th[free] / sc, jac=True, method="BFGS",
+                           options={"gtol": 1e-6, "hess_inv0": (h0 + h0.T) / 2})
+            th[free] = res.x * sc
+            rows[side * k] = (res.fun - f0, th)
+    for k in sorted(rows):
+        rise, th = rows[k]
+        par = (th[i] - star.theta[i]) ** 2 / hinv[i, i]
+        ratio = f"{rise / par:6.2f}" if k else f"{'':6s}"
+        print(f"{k:+6.0f} {th[i]:9.4g} {rise:9.4g} {par:9.4g} {ratio}   " + " ".join(f"{th[j]:8.4g}" for j in free))
     return 0
 
 

@@ -290,6 +290,13 @@ class Expansion:
         cw = C * self.weights  # Re(A conj C) without a complex temporary of A's size
         return jd.T @ rd + self.nw * (A.real @ cw.real + A.imag @ cw.imag) / self.L
 
+    def cost_mean(self, theta: np.ndarray) -> float:
+        """E[sum_t r_t^2] over the window at theta: sum r_d^2 + N C_CC(0) (the part linear in w has zero mean).
+        Its profiles show the shape of the estimator's expected cost (docs/design.md, "R3.0 tau_m's tail")."""
+        rd = self.problem.residuals(theta)
+        _, C = self._spectra(theta)
+        return float(rd @ rd + self.nw * np.sum(np.abs(C) ** 2 * self.weights) / self.L)
+
     def hessian(self, theta: np.ndarray, step: np.ndarray, score: np.ndarray | None = None) -> np.ndarray:
         """E of the Hessian of (1/2) sum r^2: -d E[J^T r] / d theta, by forward differences of ``step``
         (``score``: E[J^T r] at theta, if already known)."""

@@ -60,7 +60,8 @@ def test_expansion_at_the_truth_equals_the_first_order_moments():
 
 def test_expansion_away_from_the_truth_matches_a_monte_carlo_of_the_score():
     """Independent truth: E[J^T r] and Var(J^T r) at theta = theta_0 + 1.5 first-order std (signs mixed),
-    from 400 simulated records of the paper's MS loop. simulate calibrates the remnant gain per record;
+    and the expected cost's rise E[sum r^2](theta) - E[sum r^2](theta_0) (``cost_mean``, within 4 standard
+    errors of the records' mean rise), from 400 simulated records of the paper's MS loop. simulate calibrates the remnant gain per record;
     here each record's remnant part is rescaled to the design's gain (exact: the loop is linear), which is
     what the expansion describes. Tolerances: the mean within 4 standard errors; the variance within
     0.75-1.33 (the sample variance of 400 values has a 7 % sampling error; 4 sigma). The first-order
@@ -76,7 +77,7 @@ def test_expansion_away_from_the_truth_matches_a_monte_carlo_of_the_score():
     model = get_model("pool2011")
     det = simulate(run.model_copy(update={"remnant_ratio": 0.0}))
     m = 400
-    g = []
+    g, rise = [], []
     for k in range(m):
         rec = simulate(run.model_copy(update={"seed": 3000 + k}))
         f = mo.gain / rec.metadata["remnant_gain"]
@@ -84,7 +85,13 @@ def test_expansion_away_from_the_truth_matches_a_monte_carlo_of_the_score():
                            x=det.x + f * (rec.x - det.x), u=det.u + f * (rec.u - det.u), metadata=rec.metadata)
         prob = Problem(fixed, model)
         g.append(prob.jacobian(theta).T @ prob.residuals(theta))
+        rise.append(np.sum(prob.residuals(theta) ** 2) - np.sum(prob.residuals(mo.theta) ** 2))
     g = np.array(g)
+    rise = np.array(rise)
+    expected = mo.loop.cost_mean(theta) - mo.loop.cost_mean(mo.theta)
+    assert abs(rise.mean() - expected) < 4 * rise.std(ddof=1) / math.sqrt(m), \
+        f"cost rise: expected {expected:.4g}, Monte Carlo {rise.mean():.4g} +- {rise.std(ddof=1) / math.sqrt(m):.2g}"
+    assert expected > 10 * rise.std(ddof=1) / math.sqrt(m)  # the rise is resolved
     se = g.std(axis=0, ddof=1) / math.sqrt(m)
     mean, var = mo.loop.score_mean(theta), np.diag(mo.loop.score_covariance(theta))
     for i, k in enumerate(model.names):
