@@ -20,6 +20,8 @@ Profile of the expected cost (docs/design.md, "R3.0 tau_m's tail"):
 python benchmarks/bench_design.py --profile R3.0:tau_m [--span 8]
 prints E[sum r^2] along one parameter, every other parameter minimising it (design.Expansion.cost_mean, analysis
 only), at the pseudo-true point +- k predicted std, against the parabola the prediction assumes.
+python benchmarks/bench_design.py --profile-model R3.0[:tau_m,T_L] runs the one-dimensional model of each record's
+profile cost that was tried and NOT adopted (docs/design.md, "R3.0 tau_m's tail"); 2-5 s per parameter.
 """
 
 from __future__ import annotations
@@ -47,11 +49,17 @@ def main() -> int:
     ap.add_argument("--decompose", metavar="CONDITION", help="the decomposition of the spread for one condition")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a run setting (--decompose)")
     ap.add_argument("--profile", metavar="CONDITION:PARAMETER", help="the expected cost's profile along one parameter")
+    ap.add_argument("--profile-model", metavar="CONDITION[:PARAMETER,...]",
+                    help="the one-dimensional profile model of the tail investigation (default: every parameter)")
     ap.add_argument("--span", type=float, default=8.0, help="--profile: out to this many predicted std (default 8)")
     args = ap.parse_args()
     if args.profile:
         cond, _, param = args.profile.partition(":")
         return profile(cond, param, args.span)
+    if args.profile_model:
+        cond, _, names = args.profile_model.partition(":")
+        return profile_model(cond, [k for k in names.split(",") if k] or
+                             ["K_pv", "T_L", "K_pm", "tau_v", "tau_m", "omega_nm", "zeta_nm"], args.span)
     if args.decompose:
         return decompose(args.decompose, args.realizations, args.seed, args.set)
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
@@ -174,7 +182,8 @@ def decompose(condition: str, m: int, seed: int, settings: list[str]) -> int:
     return 0
 
 
-def profile(condition: str, param: str, span: float) -> int:
+def profile_path(condition: str, param: str, span: float) -> dict:
+    """The expected cost's profile along one parameter at t* + k std, k = -span..span (inside the bounds)."""
     from scipy.optimize import minimize
 
     from pilotsim.design import moments, pseudo_true
@@ -196,10 +205,6 @@ def profile(condition: str, param: str, span: float) -> int:
     hs = 2 * star.hessian[np.ix_(free, free)] * np.outer(sc, sc)
     h0 = np.linalg.inv(hs)
     f0 = mo.loop.cost_mean(star.theta)
-    print(f"{condition} {param}: expected cost E[sum r^2] along {param}, the other parameters minimising it; "
-          f"pseudo-true {star.theta[i]:.4g}, predicted std {sd[i]:.4g}; parabola = (t - t*)^2 / (H*^-1)_ii")
-    print(f"{'k std':>6s} {param:>9s} {'rise':>9s} {'parabola':>9s} {'ratio':>6s}   " +
-          " ".join(f"{model.names[j]:>8s}" for j in free))
     rows = {0.0: (0.0, star.theta.copy())}
     for side in (1, -1):
         th = star.theta.copy()
@@ -219,11 +224,75 @@ def profile(condition: str, param: str, span: float) -> int:
                            options={"gtol": 1e-6, "hess_inv0": (h0 + h0.T) / 2})
             th[free] = res.x * sc
             rows[side * k] = (res.fun - f0, th)
-    for k in sorted(rows):
-        rise, th = rows[k]
+    ks = sorted(rows)
+    return dict(model=model, loop=mo.loop, star=star, hinv=hinv, sd=sd, i=i, free=free, k=np.array(ks),
+                rise=np.array([rows[k][0] for k in ks]), path=np.array([rows[k][1] for k in ks]))
+
+
+def profile(condition: str, param: str, span: float) -> int:
+    pr = profile_path(condition, param, span)
+    model, star, hinv, sd, i, free = pr["model"], pr["star"], pr["hinv"], pr["sd"], pr["i"], pr["free"]
+    print(f"{condition} {param}: expected cost E[sum r^2] along {param}, the other parameters minimising it; "
+          f"pseudo-true {star.theta[i]:.4g}, predicted std {sd[i]:.4g}; parabola = (t - t*)^2 / (H*^-1)_ii")
+    print(f"{'k std':>6s} {param:>9s} {'rise':>9s} {'parabola':>9s} {'ratio':>6s}   " +
+          " ".join(f"{model.names[j]:>8s}" for j in free))
+    for k, rise, th in zip(pr["k"], pr["rise"], pr["path"]):
         par = (th[i] - star.theta[i]) ** 2 / hinv[i, i]
         ratio = f"{rise / par:6.2f}" if k else f"{'':6s}"
         print(f"{k:+6.0f} {th[i]:9.4g} {rise:9.4g} {par:9.4g} {ratio}   " + " ".join(f"{th[j]:8.4g}" for j in free))
+    return 0
+
+
+def profile_model(condition: str, params: list[str], span: float, draws: int = 20000) -> int:
+    """The one-dimensional model of each record's profile cost (docs/design.md, "R3.0 tau_m's tail"; NOT
+    in the prediction): P(t) = f(t) + W(t) - g_phi^T H_phi^-1 g_phi on the profile's grid, (W, g_phi) a joint
+    Gaussian with Expansion's covariances, the estimate the argmin over ``draws`` draws."""
+    import scipy.fft as sfft
+
+    print(f"{condition}: std of the argmin of the modelled profile / predicted std ('model'); the same with the "
+          "profile replaced by its parabola ('parabola'); sandwich + model - parabola variance ('difference')")
+    print(f"{'parameter':9s} {'predicted':>10s} {'model':>6s} {'parabola':>8s} {'difference':>10s} {'kurt':>5s} "
+          f"{'shift':>6s} {'edge':>6s} {'s':>5s}")
+    for param in params:
+        t0 = time.perf_counter()
+        pr = profile_path(condition, param, span)
+        loop, star, sd, i, free, path = pr["loop"], pr["star"], pr["sd"], pr["i"], pr["free"], pr["path"]
+        L, w, nw = loop.L, loop.weights, loop.nw
+        G, Pq, hinv = [], [], []
+        for th in path:
+            rd, jd = loop.problem.residuals(th), loop.problem.jacobian(th)
+            A, C = loop.spectra(th)
+            RF, JF = sfft.rfft(rd, L), sfft.rfft(jd, L, axis=0).T
+            G.append(np.vstack([2 * RF * np.conj(C), JF * np.conj(C)[None, :] + RF[None, :] * np.conj(A)]))
+            Pq.append(np.vstack([C * np.conj(C), A * np.conj(C)[None, :]]))
+            hinv.append(np.linalg.inv(loop.hessian(th, 1e-5 * sd)[np.ix_(free, free)]))
+        G, Pq = np.vstack(G), np.vstack(Pq)
+        cov = np.real((G * w) @ np.conj(G).T) / L + nw * np.real((Pq * w) @ np.conj(Pq).T + (Pq * w) @ Pq.T) / L
+        ev, U = np.linalg.eigh(cov)
+        K, p = len(path), sd.size
+        z = (np.random.default_rng(3).standard_normal((draws, cov.shape[0])) @ (U * np.sqrt(np.clip(ev, 0, None))).T)
+        z = z.reshape(draws, K, 1 + p)
+        gphi = z[:, :, 1:][:, :, free]
+        gain = np.einsum("nki,kij,nkj->nk", gphi, np.array(hinv), gphi)
+        t = path[:, i]
+        h = t[1] - t[0]
+        parabola = (t - star.theta[i]) ** 2 / pr["hinv"][i, i]
+
+        def argmin(v):
+            j = np.argmin(v, axis=1)
+            jj = np.clip(j, 1, K - 2)
+            n = np.arange(draws)
+            a, b, c = v[n, jj - 1], v[n, jj], v[n, jj + 1]
+            den = a - 2 * b + c
+            off = np.where(den > 0, 0.5 * (a - c) / np.where(den > 0, den, 1), 0)
+            return t[jj] + np.clip(off, -1, 1) * h, np.mean((j == 0) | (j == K - 1))
+
+        est, edge = argmin(pr["rise"] + z[:, :, 0] - gain)
+        estq, _ = argmin(parabola + z[:, :, 0] - gain)
+        diff = np.sqrt(max(sd[i] ** 2 + est.var() - estq.var(), 0))
+        kurt = np.mean((est - est.mean()) ** 4) / est.var() ** 2 - 3
+        print(f"{param:9s} {sd[i]:10.4g} {est.std() / sd[i]:6.2f} {estq.std() / sd[i]:8.2f} {diff / sd[i]:10.2f} "
+              f"{kurt:5.1f} {(est.mean() - star.theta[i]) / sd[i]:+6.2f} {edge:6.4f} {time.perf_counter() - t0:5.1f}")
     return 0
 
 

@@ -278,6 +278,11 @@ class Expansion:
         A = sum(jac[i] * (self.S[i] * self.B)[None, :] for i in k)
         return A, C
 
+    def spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(A, C) at theta on the half grid ``omega``: the remnant-driven regressors (p rows) and residual, per
+        unit white remnant sample (for analysis across several theta, e.g. benchmarks/bench_design.py)."""
+        return self._spectra(theta)
+
     def _gram(self, X: np.ndarray, Y: np.ndarray, f) -> np.ndarray:
         """(1/L) sum over the full grid of X_i f Y_j (rows: parameters; last axis: the half grid)."""
         return np.real((X * (f * self.weights)) @ Y.T) / self.L
