@@ -278,6 +278,11 @@ class Expansion:
         A = sum(jac[i] * (self.S[i] * self.B)[None, :] for i in k)
         return A, C
 
+    def spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(A, C) at theta on the half grid ``omega``: the remnant-driven regressors (p rows) and residual, per
+        unit white remnant sample (for analysis across several theta, e.g. benchmarks/bench_design.py)."""
+        return self._spectra(theta)
+
     def _gram(self, X: np.ndarray, Y: np.ndarray, f) -> np.ndarray:
         """(1/L) sum over the full grid of X_i f Y_j (rows: parameters; last axis: the half grid)."""
         return np.real((X * (f * self.weights)) @ Y.T) / self.L
@@ -289,6 +294,13 @@ class Expansion:
         A, C = self._spectra(theta)
         cw = C * self.weights  # Re(A conj C) without a complex temporary of A's size
         return jd.T @ rd + self.nw * (A.real @ cw.real + A.imag @ cw.imag) / self.L
+
+    def cost_mean(self, theta: np.ndarray) -> float:
+        """E[sum_t r_t^2] over the window at theta: sum r_d^2 + N C_CC(0) (the part linear in w has zero mean).
+        Its profiles show the shape of the estimator's expected cost (docs/design.md, "R3.0 tau_m's tail")."""
+        rd = self.problem.residuals(theta)
+        _, C = self._spectra(theta)
+        return float(rd @ rd + self.nw * np.sum(np.abs(C) ** 2 * self.weights) / self.L)
 
     def hessian(self, theta: np.ndarray, step: np.ndarray, score: np.ndarray | None = None) -> np.ndarray:
         """E of the Hessian of (1/2) sum r^2: -d E[J^T r] / d theta, by forward differences of ``step``
