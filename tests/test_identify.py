@@ -377,8 +377,8 @@ def test_fast_fit_solves_close_basins_on_the_full_problem(condition, sweep_seed,
     truth = Problem(record, m)
     t_theta, _ = solve(truth, m.vector(params or {}))
     problem = Problem(record, m)
-    theta, _ = fit_fast(problem, est_seed)  # (R0.5 seed 23 / 42 creeps along K_pm ~ 0.1 without
-    # meeting the convergence test in 100 steps, from the truth too: the basin is the point here)
+    theta, ok = fit_fast(problem, est_seed)
+    assert ok
     assert float(problem.cost(theta)) <= float(truth.cost(t_theta)) * (1 + 1e-6)
 
 
