@@ -21,7 +21,7 @@ python benchmarks/bench_design.py --profile R3.0:tau_m [--span 8]
 prints E[sum r^2] along one parameter, every other parameter minimising it (design.Expansion.cost_mean, analysis
 only), at the pseudo-true point +- k predicted std, against the parabola the prediction assumes.
 python benchmarks/bench_design.py --profile-model R3.0[:tau_m,T_L] runs the one-dimensional model of each record's
-profile cost that was tried and NOT adopted (docs/design.md, "R3.0 tau_m's tail"); 2-5 s per parameter.
+profile cost that was tried and NOT adopted (docs/design.md, "R3.0 tau_m's tail"); 2-4 s per parameter.
 """
 
 from __future__ import annotations

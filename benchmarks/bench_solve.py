@@ -3,9 +3,10 @@ time per level, Gauss-Newton (``newton=False``, the solve before the exact Hessi
 exact-Hessian solve, and with fewer intermediate levels (fs/8 -> full rate directly, ...).
 
 Records: the paper study's conditions and seeds (``examples/paper-study.sqlite``'s configuration),
-the first ``--realizations`` of each. The global search (screening + batched Levenberg-Marquardt at
-fs/8, as ``fit_fast`` runs it) is run once per record; every variant starts its chain of solves
-from that search's best point, each on fresh problems (nothing remembered from another variant).
+the first ``--realizations`` of each. The global search (``fast.search``: screening + batched
+Levenberg-Marquardt on the shortened problem at fs/8, as ``fit_fast`` runs it) is run once per
+record; every variant starts its chain of solves from that search's best point (the close-basin
+stage of ``fit_fast`` is left out here: one chain per record), each on fresh problems (nothing remembered from another variant).
 CPU time (``time.process_time``, one BLAS thread), the best of ``--repeat`` runs per record and level
 (other load on a shared machine inflates CPU time less than wall time, but does inflate it);
 medians over records. ``cost vs gn``: the final full-rate cost against the Gauss-Newton chain's,
@@ -91,10 +92,7 @@ def main() -> None:
             record = simulate(runs[cond].model_copy(update={"seed": noise_seed}))
             problem = Problem(record, model)
             q = problem.decimation_factor(fast.DECIMATE)
-            search = problem.decimated(q).single()
-            cands = fast.screen(search, est_seed)
-            starts = np.array([t for _, t in cands[:fast.N_REFINE]])
-            thetas, costs, _ = fast.batch_levenberg_marquardt(search, starts, fast.SHORT_NFEV)
+            _, thetas, costs = fast.search(problem, est_seed)  # as fit_fast searches
             start = thetas[int(np.argmin(costs))]
             n_records += 1
             for v in names:

@@ -42,7 +42,7 @@ def main() -> None:
     model = get_model("pool2011")
     identify(simulate(RunConfig(seed=99)))  # warm
     t: dict[str, list[float]] = {}
-    evals = []
+    evals, n_basins = [], []
 
     def clock(name, f, *a):
         c0 = time.process_time()
@@ -53,17 +53,19 @@ def main() -> None:
     for i in range(args.records):
         rec = clock("simulate", simulate, RunConfig(seed=100 + i, target=targets[i % len(targets)]))
         problem = clock("problem setup", Problem, rec, model)
-        short = clock("fit: shortened", problem.shortened)
-        q = short.decimation_factor(fast.DECIMATE)
-        coarse = short.decimated(q)
-        search = coarse.single()
-        cands = clock("fit: screening", fast.screen, search, i)
+        # fast.fit_fast's stages (fast.search = search_problems + screen + batch_levenberg_marquardt),
+        # timed one by one
+        short, coarse = clock("fit: search problems", fast.search_problems, problem)
+        cands = clock("fit: screening", fast.screen, coarse, i, fast.N_SCREEN)
         starts = np.array([th for _, th in cands[:fast.N_REFINE]])
-        lm = clock("fit: search", fast.batch_levenberg_marquardt, search, starts, fast.SHORT_NFEV)
-        theta = lm[0][int(np.argmin(lm[1]))]
-        for level in fast.solve_levels(short, q):
-            theta, _ = clock(f"fit: solve fs/{level}", fast.solve, coarse if level == q else short.decimated(level), theta)
-        theta, ok = clock("fit: solve full rate", fast.solve, problem, theta)
+        thetas, costs, _ = clock("fit: search", fast.batch_levenberg_marquardt, coarse, starts, fast.SHORT_NFEV,
+                                 fast.SEARCH_FTOL, fast.MERGE)
+        basins = clock("fit: close basins", fast.close_basins, problem, short, thetas, costs)
+        n_basins.append(len(basins))
+        finals = [clock("fit: solve full rate", fast.solve, problem, th) for th in basins]
+        if len(finals) > 1:  # the solve stage of such a fit is the sum of its solves
+            t["fit: solve full rate"][-len(finals):] = [sum(t["fit: solve full rate"][-len(finals):])]
+        theta, ok = finals[int(np.argmin([problem.cost(th) for th, _ in finals]))]
         evals.append(problem.n_evaluations)
         clock("statistics", result_for, problem, theta, "fast", ok, 0.0)
     fit = [sum(t[k][j] for k in t if k.startswith("fit")) for j in range(args.records)]
@@ -72,6 +74,7 @@ def main() -> None:
         print(f"{k:>18} {1e3 * np.median(v):9.2f}")
     print(f"{'fit total':>18} {1e3 * np.median(fit):9.2f}")
     print(f"model evaluations per fit (with statistics): median {int(np.median(evals))}")
+    print(f"fits whose close basins went to more than one full-rate solve: {sum(k > 1 for k in n_basins)} of {len(n_basins)}")
     with tempfile.TemporaryDirectory() as d:
         csv = f"{d}/run.csv"
         subprocess.run([sys.executable, "-m", "pilotsim.cli", "simulate", "-o", csv], check=True, capture_output=True)

@@ -270,18 +270,15 @@ class Expansion:
         self.weights = w  # the half grid as the full (Hermitian) grid
         self.evaluations = 0
 
-    def _spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(A, C) at theta on the half grid ``omega``: the remnant-driven regressors (p rows) and residual, per
+        unit white remnant sample (for analysis across several theta, e.g. benchmarks/bench_design.py)."""
         resp = self.model.response(self.omega, theta)
         jac = self.model.jacobian(self.omega, theta)
         k = self.model.inputs
         C = (self.su - sum(resp[i] * self.S[i] for i in k)) * self.B
         A = sum(jac[i] * (self.S[i] * self.B)[None, :] for i in k)
         return A, C
-
-    def spectra(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(A, C) at theta on the half grid ``omega``: the remnant-driven regressors (p rows) and residual, per
-        unit white remnant sample (for analysis across several theta, e.g. benchmarks/bench_design.py)."""
-        return self._spectra(theta)
 
     def _gram(self, X: np.ndarray, Y: np.ndarray, f) -> np.ndarray:
         """(1/L) sum over the full grid of X_i f Y_j (rows: parameters; last axis: the half grid)."""
@@ -291,7 +288,7 @@ class Expansion:
         """E[J^T r] at theta (zero at the pseudo-true point)."""
         self.evaluations += 1
         jd, rd = self.problem.jacobian(theta), self.problem.residuals(theta)
-        A, C = self._spectra(theta)
+        A, C = self.spectra(theta)
         cw = C * self.weights  # Re(A conj C) without a complex temporary of A's size
         return jd.T @ rd + self.nw * (A.real @ cw.real + A.imag @ cw.imag) / self.L
 
@@ -299,7 +296,7 @@ class Expansion:
         """E[sum_t r_t^2] over the window at theta: sum r_d^2 + N C_CC(0) (the part linear in w has zero mean).
         Its profiles show the shape of the estimator's expected cost (docs/design.md, "R3.0 tau_m's tail")."""
         rd = self.problem.residuals(theta)
-        _, C = self._spectra(theta)
+        _, C = self.spectra(theta)
         return float(rd @ rd + self.nw * np.sum(np.abs(C) ** 2 * self.weights) / self.L)
 
     def hessian(self, theta: np.ndarray, step: np.ndarray, score: np.ndarray | None = None) -> np.ndarray:
@@ -317,13 +314,13 @@ class Expansion:
     def normal_matrix(self, theta: np.ndarray) -> np.ndarray:
         """E[J^T J] at theta (the Gauss-Newton part of the Hessian)."""
         jd = self.problem.jacobian(theta)
-        A, _ = self._spectra(theta)
+        A, _ = self.spectra(theta)
         return jd.T @ jd + self.nw * self._gram(A, np.conj(A), 1.0)
 
     def score_covariance(self, theta: np.ndarray) -> np.ndarray:
         """Var(J^T r) at theta."""
         jd, rd = self.problem.jacobian(theta), self.problem.residuals(theta)
-        A, C = self._spectra(theta)
+        A, C = self.spectra(theta)
         JF = sfft.rfft(jd, self.L, axis=0).T  # (p, L/2+1)
         RF = sfft.rfft(rd, self.L)
         K = JF * np.conj(C)[None, :] + RF[None, :] * np.conj(A)

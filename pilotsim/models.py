@@ -656,8 +656,9 @@ class LinearEvaluator:
 
     def curvature(self, theta: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Re sum_k weights_k d^2 U_hat_k / d theta_a d theta_b for one theta: the second derivatives
-        of the output spectrum contracted with a weight per bin, shape (n_params, n_params), in
-        double precision. With weights = the window residual's spectrum, conjugated and weighted
+        of the output spectrum contracted with a weight per bin, shape (n_params, n_params),
+        returned in double precision (as accurate as the evaluator's dtype: a float32 evaluator's
+        input spectra and grid are single precision). With weights = the window residual's spectrum, conjugated and weighted
         for the real inverse FFT (``Problem.curvature``), it is sum_t r_t d^2 u_hat_t / d theta^2:
         the term Gauss-Newton leaves out of the cost's Hessian, at the price of no inverse FFT.
 

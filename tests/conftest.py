@@ -21,3 +21,24 @@ def assert_one_error(result, message: str) -> None:
     errors = [ln for ln in result.output.splitlines() if ln.startswith("Error")]
     assert result.exit_code in (1, 2), result.output
     assert "Traceback" not in result.output and len(errors) == 1 and message in errors[0], result.output
+
+
+def linear_models() -> dict:
+    """Every preset, and pool2011/visual-lead/visual-gain extended by each built-in LTI effect (lag,
+    lowpass, sensor-and-lowpass feedforward channels, a second delay...)."""
+    from pilotsim.effects import EffectContext, extend_model
+    from pilotsim.errors import PilotsimError
+    from pilotsim.models import PRESETS, get_model
+
+    out = dict(PRESETS)
+    ctx = EffectContext(u_peak=1.0)
+    for base in ("pool2011", "visual-lead", "visual-gain"):
+        for eff in ("visual_lead", "visual_lag", "target_feedforward", "motion_feedback"):
+            try:
+                m = extend_model(get_model(base), [eff], ctx)
+            except PilotsimError:  # unsuitable for this base (already has the term)
+                continue
+            if m.is_linear:
+                out[m.name] = m
+    assert {"pool2011+target_feedforward", "visual-gain+visual_lag"} <= set(out)
+    return out

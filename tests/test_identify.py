@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conftest import shared_data
+from conftest import linear_models, shared_data
 from pilotsim.errors import PilotsimError
 from pilotsim.identify import Problem, evaluate, identify
 from pilotsim.identify.fast import refine
@@ -406,30 +406,26 @@ def hessian_records():
     return rec, odd
 
 
-def _linear_models():
-    from test_models import _linear_models as models
-
-    return models()
-
-
-@pytest.mark.parametrize("variant", ["zero", "fs/8", "fs/4", "periodic", "periodic, odd"])
-@pytest.mark.parametrize("name", sorted(_linear_models()))
+@pytest.mark.parametrize("variant", ["zero", "fs/8", "fs/4", "shortened, fs/4", "periodic", "periodic, odd"])
+@pytest.mark.parametrize("name", sorted(linear_models()))
 def test_cost_hessian_is_the_gradients_derivative(hessian_records, name, variant):
     """The cost sum r^2 (r = u - u_hat) has the Hessian 2 (J^T J - curvature): checked against central
     differences of its analytic gradient -2 J^T r, for every preset and LTI effect extension, on
-    zero-padded, decimated (own FFT length and spectra) and periodic problems (even and odd FFT
+    zero-padded, decimated (own FFT length and spectra), shortened and periodic problems (even and odd FFT
     lengths). Away from the optimum (the nominal point moved by up to 5 % of each range), so the
     residual term is large. Differences with h = 1e-5 of the value (or 1e-2 of the range):
     truncation ~1e-10, rounding ~1e-10 of the scale sqrt(A_aa A_bb), A = J^T J (measured: at most
     5e-8); 1e-6 is far below a wrong term (the curvature is 0.1-5 x J^T J here)."""
     rec, odd = hessian_records
-    m = _linear_models()[name]
+    m = linear_models()[name]
 
     def make() -> Problem:
         if variant == "periodic, odd":
             return Problem(odd, m)
         if variant == "periodic":
             return Problem(rec, m, initial="periodic")
+        if variant == "shortened, fs/4":  # where fit_fast ranks close basins
+            return Problem(rec, m).shortened().decimated(4)
         return Problem(rec, m).decimated({"zero": 1, "fs/8": 8, "fs/4": 4}[variant])
 
     problem = make()
@@ -501,3 +497,17 @@ def test_newton_and_gauss_newton_solves_meet_at_the_same_optimum(target):
     assert ca and cb
     assert float(a.cost(ta)) == pytest.approx(float(b.cost(tb)), rel=1e-9)
     np.testing.assert_allclose(ta, tb, rtol=1e-4, atol=1e-6)
+
+
+def test_fast_estimator_refuses_a_model_that_is_not_lti_in_one_line(pool_problem):
+    """The fast search is for linear time-invariant models (variable projection, analytic
+    derivatives); a model with a gain drift gets a PilotsimError naming the paper estimator, not an
+    AttributeError from deep inside the screening."""
+    from pilotsim.effects import EffectContext, extend_model
+
+    drift = extend_model(get_model("pool2011"), ["gain_drift"], EffectContext(u_peak=1.0))
+    assert not drift.is_linear
+    with pytest.raises(PilotsimError, match="linear time-invariant.*paper estimator"):
+        identify(pool_problem.record, drift)
+    with pytest.raises(ValueError, match="memory must be positive"):
+        pool_problem.shortened(0.0)

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from conftest import linear_models
 from pilotsim.errors import PilotsimError
 from pilotsim.models import PRESETS, get_model, h_scc
 
@@ -75,32 +76,13 @@ def test_vector_checks_names_and_bounds():
         get_model("nope")
 
 
-def _linear_models():
-    """Every preset, and pool2011/visual-lead extended by each built-in LTI effect (lag, lowpass,
-    sensor-and-lowpass feedforward channels, a second delay...)."""
-    from pilotsim.effects import EFFECTS, EffectContext, extend_model
-
-    out = dict(PRESETS)
-    ctx = EffectContext(u_peak=1.0)
-    for base in ("pool2011", "visual-lead", "visual-gain"):
-        for eff in ("visual_lead", "visual_lag", "target_feedforward", "motion_feedback"):
-            try:
-                m = extend_model(get_model(base), [eff], ctx)
-            except PilotsimError:  # unsuitable for this base (already has the term)
-                continue
-            if m.is_linear:
-                out[m.name] = m
-    assert {"pool2011+target_feedforward", "visual-gain+visual_lag"} <= set(out)
-    return out
-
-
-@pytest.mark.parametrize("name", sorted(_linear_models()))
+@pytest.mark.parametrize("name", sorted(linear_models()))
 def test_linear_evaluator_is_the_responses_times_the_inputs(name):
     # independent route: the model's own response() and jacobian() per input, times that input's
     # spectrum, summed; the evaluator reorders the same products, so they agree to rounding (1e-12)
     from pilotsim.models import LinearEvaluator
 
-    m = _linear_models()[name]
+    m = linear_models()[name]
     rng = np.random.default_rng(3)
     omega = np.linspace(0.0, 60.0, 301)
     spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}
@@ -143,7 +125,7 @@ def _shared_parameter_model():
                        Channel("x", "K", "tau", sign=-1.0, lag="T_I", sensor="scc", lowpass="w_lp")))
 
 
-@pytest.mark.parametrize("name", sorted(_linear_models()) + ["shared"])
+@pytest.mark.parametrize("name", sorted(linear_models()) + ["shared"])
 def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
     # independent route: central differences of the analytic Jacobian (its own tests check it
     # against differences of the response), contracted with the same weights. Central differences
@@ -153,7 +135,7 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
     # include a zero gain and a zero lead/lag (edges of the bounds) and light damping.
     from pilotsim.models import LinearEvaluator
 
-    m = _shared_parameter_model() if name == "shared" else _linear_models()[name]
+    m = _shared_parameter_model() if name == "shared" else linear_models()[name]
     rng = np.random.default_rng(7)
     omega = np.linspace(0.0, 60.0, 301)
     spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}

@@ -1,9 +1,10 @@
-"""The default estimator: separable screening, then bounded Gauss-Newton (trust-region) refinement.
+"""The default estimator: separable screening, a batched search, then Levenberg-Marquardt on the
+cost's exact Hessian.
 
 1. Screening by variable projection (no point of it is the model's nominal one, so simulated
-   data whose truth is the nominal point give the search no head start). Gains, and gain x lead products, enter u_hat linearly: for
-   fixed delays, lags and neuromuscular parameters the best gains are a linear least-squares
-   solution. A scrambled Sobol set of those nonlinear parameters (plus the model's nominal point)
+   data whose truth is the nominal point give the search no head start). Gains, and gain x lead
+   products, enter u_hat linearly: for fixed delays, lags and neuromuscular parameters the best
+   gains are a linear least-squares solution. A scrambled Sobol set of those nonlinear parameters
    is ranked by the cost with its best gains, so the search is over 4 dimensions (pool2011), not 7.
 2. Local search: the best few screened points, mapped back to the model's parameters and put
    inside the bounds, are improved together by a batched Levenberg-Marquardt with the analytic
@@ -11,23 +12,23 @@
    damping rule). Starts that have found their basin stop, and starts that meet in one basin
    merge, so the work goes to the starts still travelling: in the slow-ramp conditions the right
    basin (motion gain and delay) is often reached last, from a start that looked worse at first.
-3. Steps 1 and 2 run on the problem decimated 8 times (the signals low-passed, so the cost keeps
-   its structure below 39 rad/s at 100 Hz, twice the highest neuromuscular frequency allowed) and
-   with FFTs about half as long (``Problem.shortened``: the window plus 20 s of impulse response
-   instead of twice the record). The lowest point is then solved to convergence on the full
-   problem, whose cost is the one reported (``solve``: Levenberg-Marquardt on the cost's exact
-   Hessian, with an active set for the bounds): it converges quadratically, so it needs about
-   three of the expensive full-rate Jacobians (the Gauss-Newton solve, linear here, went through
-   fs/8 and fs/4 first: ``solve_levels``). Other basins within ``TIE`` (0.5 %) of the lowest search
-   cost go along, because the coarse cost lacks the high frequencies and can rank close basins the
-   wrong way round (with the Newton solve and without this, 1 and 5 of two sets of 280 validation
-   records ended 1e-5 to 3e-3 above the truth-started solve): each is solved on the shortened
-   problem at fs/4, those within ``TIE_FULL`` (0.05 %) of the best full-rate cost there are solved
-   at full rate, and the full problem's cost picks. ``refine``, scipy's trust-region reflective solver, reaches the same
-   optimum more slowly and is kept for callers that want scipy's result object.
+   Steps 1 and 2 (``search``) run in single precision on the problem decimated 8 times (the
+   signals low-passed, so the cost keeps its structure below 39 rad/s at 100 Hz, twice the highest
+   neuromuscular frequency allowed) and with FFTs about half as long (``Problem.shortened``: the
+   window plus 20 s of impulse response instead of twice the record).
+3. The lowest point is solved to convergence on the full problem, whose cost is the one reported
+   (``solve``: Levenberg-Marquardt on the cost's exact Hessian, with an active set for the bounds;
+   it converges quadratically, in about three of the expensive full-rate Jacobians). Other basins
+   within ``TIE`` (0.5 %) of the lowest search cost go along (``close_basins``), because the coarse
+   cost lacks the high frequencies and can rank close basins the wrong way round: each is solved
+   on the shortened problem at fs/4, those within ``TIE_FULL`` (0.05 %) of the best full-rate cost
+   there are solved at full rate, and the full problem's cost picks. ``refine``, scipy's
+   trust-region reflective solver, reaches the same optimum more slowly and is kept for callers
+   that want scipy's result object.
 
-The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra, sensors
-and signs multiplied once per problem; derivatives from the channel outputs).
+Linear time-invariant models only (``PilotModel.is_linear``; the ``paper`` estimator fits the
+others). The model is evaluated through :class:`pilotsim.models.LinearEvaluator` (input spectra,
+sensors and signs multiplied once per problem; derivatives from the channel outputs).
 """
 
 from __future__ import annotations
@@ -44,14 +45,14 @@ _log = logging.getLogger(__name__)
 
 N_SCREEN = 64  # Sobol points of the nonlinear parameters
 N_REFINE = 12  # screened points given a local search on the coarse problem
-SHORT_NFEV = 20  # iterations of that search; the best is then solved to convergence, coarse to fine
+SHORT_NFEV = 20  # iterations of that search
 SEARCH_FTOL = 1e-4  # a search start that gains less than this (relative) per step has found its basin
 SEARCH_DAMPING = 1e-3  # initial Levenberg-Marquardt damping of each search start (relative to diag J^T J)
 MERGE = 0.05  # starts this close (fraction of each parameter's range) are in one basin
-TIE = 5e-3  # basins this close (relative cost) to the best are all solved on the finer problems
-TIE_FULL = 5e-4  # ... and those this close at full rate (from their fs/4 optima) solved there
+TIE = 5e-3  # search end points this close (relative cost) to the best are solved at fs/4 too
+TIE_FULL = 5e-4  # ... and those this close in full-rate cost from there are solved at full rate
 CURVATURE_REFRESH = 1e-6  # solve: the residual curvature is recomputed after a step that gained more
-DECIMATE = 8  # screening and first solves at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
+DECIMATE = 8  # screening and search at fs/8 (12.5 Hz for 100 Hz data: Nyquist 39 rad/s)
 
 
 def _basis_layout(model):
@@ -268,7 +269,7 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
         redo = live & stale
         if redo.any():
             rows = problem.jacobian_rows(theta[redo])  # J^T, (P, p, N)
-            a_all[redo] = _gram(rows)
+            a_all[redo] = _gram_rows(rows)
             g_all[redo] = (rows @ r[redo][..., None])[..., 0]
             stale[redo] = False
         a, g = a_all[live], g_all[live]
@@ -311,12 +312,24 @@ def batch_levenberg_marquardt(problem: Problem, theta: np.ndarray, iterations: i
     return theta, cost, failed
 
 
-def _gram(rows: np.ndarray) -> np.ndarray:
-    """J^T J for each (p, N) block of rows: einsum for single precision (numpy's stacked matmul
-    is about 1.7 times slower there for these shapes), the matrix product for double."""
+def _gram_rows(rows: np.ndarray) -> np.ndarray:
+    """J^T J for each (p, N) block of rows: einsum for single precision (faster there than numpy's
+    stacked matrix product for these shapes), the matrix product for double."""
     if rows.dtype == np.float32:
         return np.einsum("pin,pjn->pij", rows, rows)
     return rows @ np.swapaxes(rows, -1, -2)
+
+
+def _distinct(theta: np.ndarray, order: np.ndarray, tol: np.ndarray) -> list[int]:
+    """The indices of ``order`` (best first) whose point is not within ``tol`` (per parameter) of
+    an earlier kept one: one point per basin."""
+    t = theta[order]
+    near = np.all(np.abs(t[:, None, :] - t[None, :, :]) <= tol, axis=-1).tolist()
+    keep: list[int] = []
+    for a in range(len(order)):
+        if not any(near[a][k] for k in keep):
+            keep.append(a)
+    return [int(order[a]) for a in keep]
 
 
 def _merge_duplicates(theta: np.ndarray, cost: np.ndarray, live: np.ndarray, done: np.ndarray,
@@ -327,88 +340,69 @@ def _merge_duplicates(theta: np.ndarray, cost: np.ndarray, live: np.ndarray, don
     if idx.size < 2:
         return
     idx = idx[np.argsort(cost[idx])]
-    t = theta[idx]
-    near = np.all(np.abs(t[:, None, :] - t[None, :, :]) <= tol, axis=-1).tolist()  # (L, L)
-    keep: list[int] = []
-    for a in range(idx.size):
-        if any(near[a][k] for k in keep):
-            done[idx[a]] = True
-        else:
-            keep.append(a)
+    kept = set(_distinct(theta, idx, tol))
+    for i in idx:
+        if i not in kept:
+            done[i] = True
 
 
-def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
-    """Best theta and whether its local solve converged.
+def _near_best(thetas: np.ndarray, costs: np.ndarray, tol: np.ndarray, tie: float) -> np.ndarray:
+    """One point per basin among those whose cost is within ``tie`` (relative) of the lowest, best
+    first."""
+    order = np.array([i for i in np.argsort(costs) if np.isfinite(costs[i])], int)
+    order = order[costs[order] <= costs[order[0]] * (1 + tie)]
+    return thetas[_distinct(thetas, order, tol)]
 
-    The search runs on the problem decimated by the largest factor up to ``DECIMATE`` that the
-    record allows (``Problem.decimation_factor``; 1, the full-rate problem, for a record whose
-    length has no such factor, which is slower but not different in kind)."""
-    short = problem.shortened()  # search and intermediate solves: FFTs about half as long
+
+def search_problems(problem: Problem) -> tuple[Problem, Problem]:
+    """(the shortened problem, its single-precision copy decimated by the largest factor up to
+    ``DECIMATE`` that the record allows): where ``fit_fast`` searches (``Problem.decimation_factor``;
+    a record whose length has no such factor is searched at full rate, slower but not different in
+    kind)."""
+    short = problem.shortened()
     q = short.decimation_factor(DECIMATE)
     if q != DECIMATE:
-        _log.info("fast: the record allows decimation by %d only (not %d); the search runs at fs/%d", q, DECIMATE, q)
-    coarse = short.decimated(q)
-    search = coarse.single()  # screening and search in single precision; every solve in double
-    candidates = screen(search, seed, N_SCREEN)
+        where = f"fs/{q}" if q > 1 else "full rate"
+        _log.info("fast: the record allows decimation by %d only (not %d); the search runs at %s", q, DECIMATE, where)
+    return short, short.decimated(q).single()
+
+
+def search(problem: Problem, seed: int = 0) -> tuple[Problem, np.ndarray, np.ndarray]:
+    """Steps 1 and 2: (the shortened problem, the search's end points, their costs on the search
+    problem; inf for a dropped start)."""
+    short, coarse = search_problems(problem)
+    candidates = screen(coarse, seed, N_SCREEN)
     starts = np.array([theta0 for _, theta0 in candidates[:N_REFINE]])
-    thetas, costs, failed = batch_levenberg_marquardt(search, starts, SHORT_NFEV, SEARCH_FTOL, MERGE)
+    thetas, costs, failed = batch_levenberg_marquardt(coarse, starts, SHORT_NFEV, SEARCH_FTOL, MERGE)
     if failed.any():
         _log.info("fast: %d of %d starts dropped (singular or non-finite Jacobian)", int(failed.sum()), failed.size)
     if failed.all():
         raise PilotsimError("fast estimator: the model's Jacobian is singular or not finite at every "
                             "screened start (check the data for constant or non-finite signals)")
-    # the best basins solved to convergence on the coarse problem, then on finer ones: each level
-    # starts next to its optimum, so the full-rate problem (the one whose cost is reported) needs
-    # only a few of its expensive Jacobians. Basins whose costs are within TIE of the best are
-    # carried to the next level too: the coarse cost lacks the high frequencies and can rank two
-    # close basins the wrong way round.
+    return short, thetas, costs
+
+
+def close_basins(problem: Problem, short: Problem, thetas: np.ndarray, costs: np.ndarray) -> np.ndarray:
+    """The points that get the full-rate solve, best first: the search's best, and other basins
+    within ``TIE`` of its cost once each is solved on the shortened problem at fs/4 and ranked by
+    the full problem's cost within ``TIE_FULL`` (one point per basin: ``MERGE``)."""
     tol = MERGE * (problem.model.upper - problem.model.lower)
     basins = _near_best(thetas, costs, tol, TIE)
-    levels = [coarse if level == q else short.decimated(level) for level in solve_levels(short, q)]
-    for level_problem in levels:
-        solved = np.array([solve(level_problem, theta)[0] for theta in basins])
-        if len(solved) > 1:
-            basins = _near_best(solved, np.array([level_problem.cost(t) for t in solved]), tol, TIE)
-        else:
-            basins = solved
-    if len(basins) > 1 and not levels:
-        # several close basins and no intermediate solves (the Newton solve): each solved on the
-        # shortened problem at fs/4 (a tenth of a full-rate solve's work), ranked by the full
-        # problem's cost there; only those within TIE_FULL of the best get the full-rate solve
-        mid = short.decimated(short.decimation_factor(4))
-        solved = np.array([solve(mid, theta)[0] for theta in basins])
-        basins = _near_best(solved, np.array([problem.cost(t) for t in solved]), tol, TIE_FULL)
-    finals = [solve(problem, theta) for theta in basins]
+    mid = short.decimated(short.decimation_factor(4))
+    if len(basins) == 1 or mid is problem:  # nothing to rank, or no cheaper problem to rank on
+        return basins
+    solved = np.array([solve(mid, theta)[0] for theta in basins])
+    return _near_best(solved, np.array([problem.cost(t) for t in solved]), tol, TIE_FULL)
+
+
+def fit_fast(problem: Problem, seed: int = 0) -> tuple[np.ndarray, bool]:
+    """Best theta and whether its local solve converged (steps 1-3 of the module's docstring)."""
+    if problem.evaluator is None:
+        raise PilotsimError(f"the fast estimator fits linear time-invariant models only; model "
+                            f"{problem.model.name!r} has a gain drift or an output nonlinearity "
+                            "(use the paper estimator)")
+    short, thetas, costs = search(problem, seed)
+    finals = [solve(problem, theta) for theta in close_basins(problem, short, thetas, costs)]
     if len(finals) == 1:
         return finals[0]
     return finals[int(np.argmin([problem.cost(theta) for theta, _ in finals]))]
-
-
-def _near_best(thetas: np.ndarray, costs: np.ndarray, tol: np.ndarray, tie: float) -> np.ndarray:
-    """The distinct points (none within ``tol`` of a better one in every parameter) whose cost is
-    within ``tie`` (relative) of the lowest, best first."""
-    keep: list[int] = []
-    order = [i for i in np.argsort(costs) if np.isfinite(costs[i])]
-    for i in order:
-        if costs[i] > costs[order[0]] * (1 + tie):
-            break
-        if not any(np.all(np.abs(thetas[i] - thetas[k]) <= tol) for k in keep):
-            keep.append(i)
-    return thetas[keep]
-
-
-def solve_levels(problem: Problem, q: int, newton: bool = True) -> list[int]:
-    """Decimation factors of the intermediate solves before the full-rate one, coarsest first.
-
-    With the exact-Hessian solve (``newton``, the default): none. From the search's best point the
-    full-rate Newton solve converges in about 3 Jacobians; solving first at fs/8 and fs/4 saves it
-    less than one and costs more than that saves (``benchmarks/bench_solve.py``). With Gauss-Newton
-    (``newton=False``), whose convergence is only linear: q, then q/2 while it is at least 4 and the
-    problem allows it (fs/4 keeps 79 rad/s at 100 Hz, four times the highest omega_nm)."""
-    out: list[int] = []
-    if newton and problem.evaluator is not None:
-        return out
-    while q >= 4 and problem.decimation_factor(q) == q:
-        out.append(q)
-        q //= 2
-    return out

@@ -118,8 +118,11 @@ class Problem:
         remnant's rms and the cost by ~1e-5 relative, so the search cost keeps its basins; every
         cost that is reported comes from the full problem. ``memory`` defaults to
         ``SEARCH_MEMORY`` or 4 times the largest lag time constant the model allows, whichever is
-        longer (a visual lag of up to 10 s: 40 s). Periodic problems (circular already), and
-        problems the rule would not shorten, are returned as they are."""
+        longer (a visual lag of up to 10 s: 40 s). Periodic problems (circular already), problems
+        derived from another (decimated, single-precision, shortened) and problems the rule would
+        not shorten are returned as they are."""
+        if memory is not None and not memory > 0:
+            raise ValueError(f"memory must be positive (seconds of impulse response), not {memory!r}")
         if self.initial == "periodic" or self.parent is not None:
             return self
         if memory is None:
@@ -162,8 +165,6 @@ class Problem:
         while target.parent is not None:
             target = target.parent
         target.n_evaluations += k
-
-    _count = count_evaluations  # the former private name
 
     @property
     def window(self) -> float:
