@@ -1,6 +1,7 @@
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,3 +43,16 @@ def linear_models() -> dict:
                 out[m.name] = m
     assert {"pool2011+target_feedforward", "visual-gain+visual_lag"} <= set(out)
     return out
+
+
+def central_differences(f, theta, lower, upper, rel: float):
+    """The derivative of f (array-valued) along each parameter by central differences, stacked on
+    the last axis: step h = rel x max(|theta_b|, 1e-2 of b's range)."""
+    cols = []
+    for b in range(theta.size):
+        h = rel * max(abs(theta[b]), 1e-2 * (upper[b] - lower[b]))
+        up, dn = theta.copy(), theta.copy()
+        up[b] += h
+        dn[b] -= h
+        cols.append((f(up) - f(dn)) / (2 * h))
+    return np.stack(cols, axis=-1)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conftest import linear_models, shared_data
+from conftest import central_differences, linear_models, shared_data
 from pilotsim.errors import PilotsimError
 from pilotsim.identify import Problem, evaluate, identify
 from pilotsim.identify.fast import refine
@@ -385,16 +385,8 @@ def test_fast_fit_solves_close_basins_on_the_full_problem(condition, sweep_seed,
 def _cost_hessian_fd(problem, theta):
     """Central differences of the analytic gradient of sum r^2 (-2 J^T r)."""
     m = problem.model
-    p = theta.size
-    out = np.zeros((p, p))
-    for b in range(p):
-        h = 1e-5 * max(abs(theta[b]), 1e-2 * (m.upper[b] - m.lower[b]))
-        up, dn = theta.copy(), theta.copy()
-        up[b] += h
-        dn[b] -= h
-        out[:, b] = (-2 * problem.jacobian_rows(up) @ problem.residuals(up)
-                     + 2 * problem.jacobian_rows(dn) @ problem.residuals(dn)) / (2 * h)
-    return out
+    return central_differences(lambda t: -2 * problem.jacobian_rows(t) @ problem.residuals(t), theta,
+                               m.lower, m.upper, 1e-5)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conftest import linear_models
+from conftest import central_differences, linear_models
 from pilotsim.errors import PilotsimError
 from pilotsim.models import PRESETS, get_model, h_scc
 
@@ -150,16 +150,9 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
             if slot:
                 edge[m.index[slot]] = 0.0
     edge[m.index["zeta_nm"]] = 0.05  # (at 0 the resonance is a pole on the grid: differences fail there)
-    p = len(m.names)
     for theta in list(thetas) + [edge]:
         got = ev.curvature(theta, weights)
-        fd = np.zeros((p, p))
-        for b in range(p):
-            h = 1e-6 * max(abs(theta[b]), 1e-2 * (m.upper[b] - m.lower[b]))
-            up, dn = theta.copy(), theta.copy()
-            up[b] += h
-            dn[b] -= h
-            fd[:, b] = ((ev.jacobian(up) - ev.jacobian(dn)) / (2 * h) @ weights).real
+        fd = central_differences(lambda t: (ev.jacobian(t) @ weights).real, theta, m.lower, m.upper, 1e-6)
         row = np.abs(fd).max(axis=1) + 1e-300
         err = np.abs(got - fd) / np.sqrt(np.outer(row, row))
         worst = np.unravel_index(err.argmax(), err.shape)
