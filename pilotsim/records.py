@@ -196,7 +196,8 @@ class FitResult(BaseModel):
     - ``std_errors_robust``: the sandwich (J^T J)^{-1} J^T S J (J^T J)^{-1} with S the residuals'
       autocovariance (Newey-West, 2 s of lags): right for coloured remnant, such as the paper's
     - ``bic``: N log(J) + p log(N)
-    - ``n_evaluations``: model evaluations (one per predicted trace; a Jacobian counts p)
+    - ``n_evaluations``: model evaluations (one per predicted trace; a Jacobian counts p; the
+      residual curvature of the exact-Hessian solve, which needs no inverse FFT, counts nothing)
     """
 
     model_config = ConfigDict(extra="forbid")
