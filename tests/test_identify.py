@@ -503,3 +503,28 @@ def test_fast_estimator_refuses_a_model_that_is_not_lti_in_one_line(pool_problem
         identify(pool_problem.record, drift)
     with pytest.raises(ValueError, match="memory must be positive"):
         pool_problem.shortened(0.0)
+
+
+def test_a_fit_runs_with_one_blas_thread_and_restores_the_callers(pool_problem, monkeypatch):
+    """identify() limits BLAS to one thread for the fit (its matrices are small; identify.blas) and
+    gives the caller's setting back: checked from inside the fit's final solve."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from pilotsim.identify import fast
+
+    def blas_threads() -> int:
+        return max([i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] or [1])
+
+    seen = []
+    real_solve = fast.solve
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(fast, "solve", spy)
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        identify(pool_problem.record)
+        assert blas_threads() == before
+    assert seen and max(seen) == 1

@@ -35,6 +35,7 @@ from pilotsim.diagnose.result import Candidate, Diagnosis, Excluded, Skipped, St
 from pilotsim.effects import EffectContext, discover, exclusion_reason, get_effect
 from pilotsim.errors import PilotsimError
 from pilotsim.identify import result_for
+from pilotsim.identify.blas import one_blas_thread
 from pilotsim.identify.fast import DECIMATE, SHORT_NFEV, batch_levenberg_marquardt, fit_fast, refine
 from pilotsim.identify.problem import Problem
 from pilotsim.models import PilotModel, get_model
@@ -201,6 +202,7 @@ def _step(current: Fit, added: str | None) -> Step:
                 bic=s.bic, converged=s.converged, discrepancy=measure(current.problem, current.theta), fit=s)
 
 
+@one_blas_thread()  # small matrices throughout: BLAS threads cost more than they give (identify.blas)
 def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effects: list[str] | None = None,
              alpha: float = 0.01, max_steps: int = 3, window: float | None = None, seed: int = 0,
              initial: str = "auto", controlled_element: str | None = None, stick_gain: float | None = None,

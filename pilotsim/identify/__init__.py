@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from pilotsim.errors import PilotsimError
+from pilotsim.identify.blas import one_blas_thread
 from pilotsim.identify.problem import Problem
 from pilotsim.models import PilotModel, get_model
 from pilotsim.records import DataRecord, FitResult
@@ -32,10 +33,11 @@ def identify(record: DataRecord, model: PilotModel | str = "pool2011", estimator
         from pilotsim.identify.fast import fit_fast as fit
     else:
         from pilotsim.identify.genetic import fit_paper as fit
-    t0 = time.perf_counter()
-    theta, converged = fit(problem, seed)
-    seconds = time.perf_counter() - t0
-    return result_for(problem, theta, estimator, converged, seconds)
+    with one_blas_thread():  # small matrices: BLAS threads cost more than they give (identify.blas)
+        t0 = time.perf_counter()
+        theta, converged = fit(problem, seed)
+        seconds = time.perf_counter() - t0
+        return result_for(problem, theta, estimator, converged, seconds)
 
 
 def result_for(problem: Problem, theta: np.ndarray, estimator: str, converged: bool, seconds: float) -> FitResult:

@@ -1,0 +1,28 @@
+"""One BLAS thread for a fit.
+
+A fit's matrices are small (p x N with p about 7), and in a process whose BLAS starts a thread per
+core (OpenBLAS by default) each of its thousands of small products pays the threads' hand-off:
+measured on the project's 2-core machine, a warm ``fast`` fit's median 0.041 s with two OpenBLAS
+threads against 0.034 s with one (``benchmarks/bench_identify.py``). Sweep workers are limited for
+the whole process (``pilotsim.sweep.limit_threads``); a fit in the caller's own process is limited
+for the fit only and the caller's setting is restored afterwards.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+_controller = None
+
+
+@contextmanager
+def one_blas_thread():
+    """BLAS limited to one thread inside the block (``threadpoolctl``; about 0.02 ms per use after the
+    first, which finds the process's BLAS libraries)."""
+    global _controller
+    if _controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        _controller = ThreadpoolController()
+    with _controller.limit(limits=1, user_api="blas"):
+        yield
