@@ -527,6 +527,10 @@ class LinearEvaluator:
         im = (2 * z * w) * self.omega
         mag2 = re * re
         mag2 += im * im
+        # zeta_nm = 0 (its bound) with omega_nm on a bin, to rounding: a pole on the grid. 0/0 there
+        # would be NaN (and a RuntimeWarning); the smallest normal number gives 0 at that bin and
+        # huge values beside it, so the cost is huge and a search or solve rejects the point.
+        np.maximum(mag2, np.finfo(mag2.dtype).tiny, out=mag2)
         inv = np.empty(mag2.shape, self._complex)
         np.divide(re, mag2, out=inv.real)
         np.divide(im, mag2, out=inv.imag)

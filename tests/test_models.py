@@ -162,3 +162,27 @@ def test_linear_evaluator_curvature_is_the_jacobians_derivative(name):
         jac, both = ev.jacobian_and_curvature(theta, weights)
         np.testing.assert_allclose(jac, ev.jacobian(theta), rtol=0, atol=1e-12 * np.abs(jac).max())
         np.testing.assert_allclose(both, got, rtol=0, atol=1e-12 * np.abs(got).max(), err_msg=name)
+
+
+def test_evaluator_at_an_undamped_resonance_on_a_bin_stays_finite():
+    """zeta_nm = 0 (its lower bound) with omega_nm exactly on a frequency bin: a pole on the grid.
+    The evaluator gives finite numbers and no RuntimeWarning (0/0 was NaN there), with a huge
+    response beside the pole, so a search rejects such a point by its cost."""
+    import warnings
+
+    from pilotsim.models import LinearEvaluator
+
+    m = get_model("pool2011")
+    omega = np.arange(2049) * (2 * np.pi * 100 / 4096)
+    k = int(np.searchsorted(omega, 10.0))
+    theta = m.nominal.copy()
+    theta[m.index["omega_nm"]], theta[m.index["zeta_nm"]] = omega[k], 0.0
+    spectra = {"e": np.ones(omega.size, complex), "x": np.ones(omega.size, complex)}
+    for dtype in (np.float64, np.float32):
+        ev = LinearEvaluator(m, omega, spectra, dtype=dtype)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            u = ev.spectrum(theta)
+            jac = ev.jacobian(theta)
+        assert np.isfinite(u).all() and np.isfinite(jac).all()
+        assert np.abs(u[k + 1]) > 100 * np.abs(u[1])
