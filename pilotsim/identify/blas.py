@@ -12,17 +12,12 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 
-_controller = None
-
 
 @contextmanager
 def one_blas_thread():
-    """BLAS limited to one thread inside the block (``threadpoolctl``; about 0.02 ms per use after the
-    first, which finds the process's BLAS libraries)."""
-    global _controller
-    if _controller is None:
-        from threadpoolctl import ThreadpoolController
+    """Every loaded BLAS limited to one thread inside the block (``threadpoolctl``; it looks the
+    libraries up on entry, about 0.3 ms, so one loaded after an earlier fit is limited too)."""
+    from threadpoolctl import threadpool_limits
 
-        _controller = ThreadpoolController()
-    with _controller.limit(limits=1, user_api="blas"):
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
