@@ -566,28 +566,46 @@ class LinearEvaluator:
         return out
 
     def spectrum(self, theta: np.ndarray) -> np.ndarray:
-        """U_hat(j omega), shape theta.shape[:-1] + omega.shape."""
+        """U_hat(j omega), shape theta.shape[:-1] + omega.shape. Its H_nm and channel bases are kept
+        until the next call, for a Jacobian at the same points (``_jacobian``: an estimator asks for
+        the Jacobian where it has just evaluated and accepted a trial point)."""
         theta = np.asarray(theta, float).astype(self.dtype, copy=False)
+        inv, w, _ = self._inverse_den(theta)
+        bases = [self._base(theta, part) for part in self._parts]
+        self._last = (theta.copy(), inv, bases)
         total = None
-        for part in self._parts:
+        for part, base in zip(self._parts, bases):
             gi, _, li, _, _, _ = part
-            h = self._base(theta, part)
             k = theta[..., gi, None]
             if li is not None:  # K (1 + T_L s) base = K base + K T_L (s base)
-                lead = h * self.s
-                lead *= k * theta[..., li, None]
-                h *= k
-                h += lead
+                h = base * self.s
+                h *= k * theta[..., li, None]
+                h += base * k
             else:
-                h *= k
+                h = base * k
             if total is None:
                 total = h
             else:
                 total += h
-        inv, w, _ = self._inverse_den(theta)
-        inv *= w * w
-        total *= inv
+        total *= inv * (w * w)
         return total
+
+    def _kept(self, theta: np.ndarray):
+        """(1/den of H_nm, the channel bases) that the last ``spectrum`` call found for these rows of
+        theta (all of them among its rows, exactly), else None. Never modified in place."""
+        last = getattr(self, "_last", None)
+        if last is None:
+            return None
+        t0, inv0, bases0 = last
+        if theta.shape == t0.shape and np.array_equal(theta, t0):
+            return inv0, bases0
+        if theta.ndim != 2 or t0.ndim != 2:
+            return None
+        index = {row.tobytes(): i for i, row in enumerate(t0)}
+        idx = [index.get(row.tobytes()) for row in theta]
+        if None in idx:
+            return None
+        return inv0[idx], [b[idx] for b in bases0]
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         """d U_hat / d theta, shape theta.shape[:-1] + (n_params,) + omega.shape."""
@@ -608,7 +626,13 @@ class LinearEvaluator:
         gain-and-lead) for ``_curvature``)."""
         theta = np.asarray(theta, float).astype(self.dtype, copy=False)
         s = self.s
-        inv, w, z = self._inverse_den(theta)
+        kept_parts = self._kept(theta)  # the same numbers as computing them again
+        if kept_parts is None:
+            inv, w, z = self._inverse_den(theta)
+            bases = None
+        else:
+            inv, bases = kept_parts
+            w, z = theta[..., self._w, None], theta[..., self._z, None]
         hnm = inv * (w * w)
         out = np.empty(theta.shape[:-1] + (self.n_params,) + self.omega.shape, self._complex)
         written: set[int] = set()
@@ -622,10 +646,9 @@ class LinearEvaluator:
 
         total = None
         kept = []
-        for part in self._parts:
+        for j, part in enumerate(self._parts):
             gi, di, li, ti, pi, _ = part
-            base = self._base(theta, part)
-            base *= hnm
+            base = (self._base(theta, part) if bases is None else bases[j]) * hnm
             if keep:
                 kept.append(base)  # read only from here on
             k = theta[..., gi, None]

@@ -186,3 +186,27 @@ def test_evaluator_at_an_undamped_resonance_on_a_bin_stays_finite():
             jac = ev.jacobian(theta)
         assert np.isfinite(u).all() and np.isfinite(jac).all()
         assert np.abs(u[k + 1]) > 100 * np.abs(u[1])
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_jacobian_after_spectrum_reuses_exactly_the_same_numbers(dtype):
+    """LinearEvaluator keeps the last spectrum's H_nm and channel bases for a Jacobian at the same
+    rows (all, a subset, reordered): bit-identical to a Jacobian computed from scratch; rows it did
+    not evaluate are computed afresh."""
+    from pilotsim.models import LinearEvaluator
+
+    m = linear_models()["pool2011+visual_lag"]
+    omega = np.arange(641) * 0.06
+    rng = np.random.default_rng(1)
+    spectra = {k: rng.normal(size=omega.size) + 1j * rng.normal(size=omega.size) for k in m.inputs}
+    thetas = m.nominal * (1 + 0.1 * rng.uniform(-1, 1, (5, m.nominal.size)))
+    fresh = LinearEvaluator(m, omega, spectra, dtype=dtype)
+    ev = LinearEvaluator(m, omega, spectra, dtype=dtype)
+    ev.spectrum(thetas)
+    for rows in ([0, 1, 2, 3, 4], [3, 1], [4]):
+        assert np.array_equal(ev.jacobian(thetas[rows]), fresh.jacobian(thetas[rows]))
+    other = thetas[[0]] * 1.01
+    assert np.array_equal(ev.jacobian(np.vstack([thetas[[2]], other])), fresh.jacobian(np.vstack([thetas[[2]], other])))
+    ev.spectrum(thetas[2])
+    assert np.array_equal(ev.jacobian(thetas[2]), fresh.jacobian(thetas[2]))
+    assert np.array_equal(ev.spectrum(thetas), fresh.spectrum(thetas))
