@@ -1,9 +1,9 @@
 """One BLAS thread for a fit.
 
 A fit's matrices are small (p x N with p about 7), and in a process whose BLAS starts a thread per
-core (OpenBLAS by default) each of its thousands of small products pays the threads' hand-off:
-measured on the project's 2-core machine, a warm ``fast`` fit's median 0.041 s with two OpenBLAS
-threads against 0.034 s with one (``benchmarks/bench_identify.py``). Sweep workers are limited for
+core (OpenBLAS by default) each of its thousands of small products pays the threads' hand-off: a
+warm ``fast`` fit is about a fifth slower that way (measured with ``benchmarks/bench_identify.py``,
+numbers in docs/scaling.md and CHANGELOG.md). Sweep workers are limited for
 the whole process (``pilotsim.sweep.limit_threads``); a fit in the caller's own process is limited
 for the fit only and the caller's setting is restored afterwards.
 """

@@ -116,7 +116,7 @@ def screen(problem: Problem, seed: int, n_points: int = N_SCREEN) -> list[tuple[
     thetas = np.tile(model.nominal, (n_points, 1))  # nominal values only fill the linear slots
     thetas[:, nonlinear] = pts
     found = []
-    for i in range(0, thetas.shape[0], 32):  # blocks of 32 points (16: 20 % slower, 64: no faster)
+    for i in range(0, thetas.shape[0], 32):  # blocks of 32 points (faster than 16 or 64 here)
         block = thetas[i:i + 32]
         A = _basis(problem, block)
         coef = _least_squares(A, problem.u)
