@@ -22,6 +22,16 @@ prints E[sum r^2] along one parameter, every other parameter minimising it (desi
 only), at the pseudo-true point +- k predicted std, against the parabola the prediction assumes.
 python benchmarks/bench_design.py --profile-model R3.0[:tau_m,T_L] runs the one-dimensional model of each record's
 profile cost that was tried and NOT adopted (docs/design.md, "R3.0 tau_m's tail"); 2-4 s per parameter.
+python benchmarks/bench_design.py --profile-score R3.0:tau_m [--gain] prints the profile score's mean and std along
+that path and the transformation model's std (also tried, NOT adopted).
+
+How often can a 100-record Monte Carlo meet the targets at all (docs/design.md, "What 100 records can decide"):
+python benchmarks/bench_design.py --store big.sqlite --subsample 100
+with a store of many realizations per condition (e.g. `pilotsim sweep --conditions MS,R3.0,R10.0,Rinf
+--realizations 1000 --seed 1000`), splits it into disjoint blocks of 100 realizations (each block is a
+100-record sweep: the same realizations of every condition, as a sweep draws them) and into --draws random
+subsets, and counts how often the targets hold, for the prediction and for an oracle that "predicts" the
+whole store's own sample std and ranking.
 """
 
 from __future__ import annotations
@@ -52,10 +62,21 @@ def main() -> int:
     ap.add_argument("--profile-model", metavar="CONDITION[:PARAMETER,...]",
                     help="the one-dimensional profile model of the tail investigation (default: every parameter)")
     ap.add_argument("--span", type=float, default=8.0, help="--profile: out to this many predicted std (default 8)")
+    ap.add_argument("--profile-score", metavar="CONDITION:PARAMETER",
+                    help="the profile score's mean and std along the profile path and the transformation model of the "
+                         "tail investigation (NOT in the prediction)")
+    ap.add_argument("--gain", action="store_true",
+                    help="--profile-score: add the slope of the expected profiled-out gain")
+    ap.add_argument("--subsample", type=int, metavar="M",
+                    help="with --store: how often M-record subsets of the store meet the targets")
+    ap.add_argument("--draws", type=int, default=2000, help="--subsample: random subsets (default 2000)")
     args = ap.parse_args()
     if args.profile:
         cond, _, param = args.profile.partition(":")
         return profile(cond, param, args.span)
+    if args.profile_score:
+        cond, _, param = args.profile_score.partition(":")
+        return profile_score(cond, param, args.span, args.gain)
     if args.profile_model:
         cond, _, names = args.profile_model.partition(":")
         return profile_model(cond, [k for k in names.split(",") if k] or
@@ -67,6 +88,10 @@ def main() -> int:
     from pilotsim.design import compare_with_store, design_conditions, predict_run
     from pilotsim.sweep import SweepConfig, run_sweep
 
+    if args.subsample:
+        if not args.store:
+            ap.error("--subsample needs --store")
+        return subsample(Path(args.store), conditions, args.subsample, args.draws)
     config = SweepConfig(select=conditions, realizations=args.realizations, seed=args.seed)
     tmp = None
     if args.store:
@@ -296,5 +321,100 @@ def profile_model(condition: str, params: list[str], span: float, draws: int = 2
     return 0
 
 
+def profile_score(condition: str, param: str, span: float, gain: bool) -> int:
+    """Along the expected cost's profile path: the mean and std of the profile score s_p = s_i - H_i,phi
+    H_phi,phi^-1 s_phi (s = J^T r), and the std of t_hat under P(t_hat > t) = Phi(E s_p / sd s_p), which is
+    exact if every record's profile score falls monotonically through zero with Gaussian marginals
+    (docs/design.md, "R3.0 tau_m's tail"; NOT in the prediction)."""
+    from scipy.stats import norm
+
+    pr = profile_path(condition, param, span)
+    loop, star, sd, i, free = pr["loop"], pr["star"], pr["sd"], pr["i"], pr["free"]
+    rows = []
+    for th in pr["path"]:
+        h, q = loop.hessian(th, 1e-5 * sd), loop.score_covariance(th)
+        a = np.zeros(sd.size)
+        a[i] = 1
+        a[free] = -np.linalg.solve(h[np.ix_(free, free)], h[free, i])
+        rows.append((th[i], a @ loop.score_mean(th), np.sqrt(a @ q @ a), a @ h @ a,
+                     np.trace(np.linalg.solve(h[np.ix_(free, free)], q[np.ix_(free, free)]))))
+    t, mean, sdp, hp, tr = map(np.array, zip(*rows))
+    slope = 0.5 * np.gradient(tr, t)
+    if gain:
+        mean = mean + slope
+    print(f"{condition} {param}: pseudo-true {star.theta[i]:.4g}, predicted std {sd[i]:.4g}; E s_p, sd s_p: the "
+          f"profile score's mean{' (+ gain slope)' if gain else ''} and std; h_p: the expected profile curvature")
+    print(f"{'k std':>6s} {param:>9s} {'E s_p':>9s} {'sd s_p':>9s} {'h_p':>9s} {'ratio':>7s} {'gain':>7s}")
+    for k, row in zip(pr["k"], zip(t, mean, sdp, hp, tr)):
+        print(f"{k:+6.0f} {row[0]:9.4g} {row[1]:9.4g} {row[2]:9.4g} {row[3]:9.4g} {row[1] / row[2]:7.3f} {row[4]:7.4f}")
+    z = np.linspace(-6, 6, 24001)
+    tz = np.interp(z, -(mean / sdp), t)  # the estimate where E s_p / sd s_p = -z (clipped at the path's ends)
+    w = norm.pdf(z) / norm.pdf(z).sum()
+    m = np.sum(w * tz)
+    print(f"transformation model: std {np.sqrt(np.sum(w * (tz - m) ** 2)) / sd[i]:.3f} x predicted, mean "
+          f"{(m - star.theta[i]) / sd[i]:+.2f} std from the pseudo-true point")
+    return 0
+
+def subsample(store: Path, conditions: list[str], m: int, draws: int) -> int:
+    """How often an m-record Monte Carlo meets the targets: for the prediction, and for an oracle that
+    knows the whole store's sample std and ranking (the best any prediction could do)."""
+    from pilotsim.design import design_conditions
+    from pilotsim.store import Store
+    from pilotsim.sweep import SweepConfig
+
+    design = design_conditions(SweepConfig(select=conditions))
+    with Store.open(store) as s:
+        rows = [r for r in s.rows() if r["condition"] in conditions]
+    params = list(design.conditions[conditions[0]].parameters)
+    real = sorted(set.intersection(*({r["realization"] for r in rows if r["condition"] == c} for c in conditions)))
+    n = len(real)
+    if n < 2 * m:
+        print(f"{store}: {n} realizations common to {', '.join(conditions)}; --subsample {m} needs at least {2 * m}",
+              file=sys.stderr)
+        return 2
+    index = {k: i for i, k in enumerate(real)}
+    x = np.full((len(conditions), n, len(params)), np.nan)  # condition, realization, parameter
+    for r in rows:
+        if r["realization"] in index:
+            x[conditions.index(r["condition"]), index[r["realization"]]] = [r["estimates"][k] for k in params]
+    true = np.array([[design.conditions[c].parameters[k].true for k in params] for c in conditions])
+    pred = np.array([[design.conditions[c].parameters[k].std for k in params] for c in conditions])
+    full = x.std(axis=1, ddof=1)
+    rel = lambda sd: (100 * sd / np.abs(true)).mean(axis=-1)  # noqa: E731  mean relative std per condition
+    pred_rank, full_rank = np.argsort(rel(pred)), np.argsort(rel(full))
+    print(f"{store}: {n} realizations of {', '.join(conditions)}; subsets of {m}")
+    print("whole store: ratio predicted / sample std " + ", ".join(
+        f"{c} {k} {pred[i, j] / full[i, j]:.2f}" for i, c in enumerate(conditions) for j, k in enumerate(params)
+        if not 0.9 <= pred[i, j] / full[i, j] <= 1.1) + " (the others within 0.9-1.1)")
+    print("mean relative std, %: " + ", ".join(f"{c} {rel(pred)[i]:.2f} predicted / {rel(full)[i]:.2f} MC"
+                                              for i, c in enumerate(conditions)))
+    print(f"ranking predicted: {', '.join(conditions[i] for i in pred_rank)}; whole store: "
+          f"{', '.join(conditions[i] for i in full_rank)}")
+
+    def judge(sets):
+        sd = np.stack([x[:, s].std(axis=1, ddof=1) for s in sets])  # set, condition, parameter
+        ranks = np.argsort(rel(sd), axis=-1)
+        out = {}
+        for name, ref, rank in (("prediction", pred, pred_rank), ("oracle", full, full_rank)):
+            inside = (ref / sd >= 1 / FACTOR) & (ref / sd <= FACTOR)
+            same = (ranks == rank).all(axis=-1)
+            out[name] = (inside.mean(axis=0), inside.all(axis=(1, 2)), same)
+        return out
+
+    rng = np.random.default_rng(0)
+    blocks = [np.arange(b * m, (b + 1) * m) for b in range(n // m)]
+    for label, sets in ((f"{len(blocks)} disjoint blocks", blocks),
+                        (f"{draws} random subsets", [rng.choice(n, m, replace=False) for _ in range(draws)])):
+        res = judge(sets)
+        print(f"{label} of {m}:")
+        for name, (per, every, same) in res.items():
+            worst = sorted(((per[i, j], f"{c} {k}") for i, c in enumerate(conditions) for j, k in enumerate(params)))
+            print(f"  {name:10s}: all {per.size} within {FACTOR}: {every.mean():6.1%}; ranking the same: {same.mean():6.1%}; "
+                  f"both: {(every & same).mean():6.1%}; least often within: "
+                  + ", ".join(f"{t} {p:.0%}" for p, t in worst[:4]))
+    return 0
+
+
 if __name__ == "__main__":
     sys.exit(main())
+
