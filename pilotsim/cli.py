@@ -264,11 +264,13 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
 class _progress_bar:
     """A rich progress bar with rate and time left, fed (done, total) by the library."""
 
-    def __init__(self, what: str) -> None:
+    def __init__(self, what: str, err: bool = False) -> None:
+        from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.progress = Progress(TextColumn(what), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False)
+                                 TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False,
+                                 console=Console(stderr=True) if err else None)  # err: stdout stays the result
         self.task = None
         self.start = None
 
@@ -519,13 +521,17 @@ def design(conditions, config_file, model, param, compare, as_json, optimize, va
     from pilotsim.design import run_design, run_optimize
 
     if optimize:
-        with _progress_bar("designs evaluated") as update:
+        with _progress_bar("designs evaluated", err=True) as update:
             result = run_optimize(load_toml(config_file), list(vary), start, reference, focus, name, max_seconds,
                                   model, parse_pairs(param, "--param") if param else None, output,
                                   lambda n, best, ref, total: update(n, total))
         click.echo(json.dumps(result["json"]) if as_json else result["text"])
+        if as_json and result["result"].warning:
+            click.echo(f"warning: {result['result'].warning}", err=True)
+        if result["result"].interrupted:
+            sys.exit(130)  # as sweep after Ctrl-C; the best design so far is shown (and written with -o)
         return
-    if vary or start or reference or focus or name or max_seconds or output:
+    if vary or start or reference or focus or name or max_seconds is not None or output:
         raise click.UsageError("--vary, --start, --reference, --focus, --name, --max-seconds and -o need --optimize")
     names = [c.strip() for c in conditions.split(",") if c.strip()] if conditions else None
     result = run_design(load_toml(config_file), names, model, parse_pairs(param, "--param") if param else None,

@@ -54,9 +54,12 @@ COND_LIMIT = 1e8  # condition number of the scaled information matrix above whic
 REL_STD_LIMIT = 1.0  # a predicted std above 100 % of the true value: a linearised prediction means nothing
 # Below this share of its Gauss-Newton curvature kept in some direction at the pseudo-true point (the smallest
 # generalized eigenvalue of the expected Hessian against E[J^T J]) a prediction is marked uncertain
-# (docs/design.md: R1.0 keeps 0.74 and R0.5 0.46, where the spread is over-stated by up to 1.2x and 2x; MS,
-# R3.0, R10.0 and Rinf keep 0.87-0.97).
+# (docs/design.md: R1.0 keeps 0.74 and R0.5 0.46; MS, R3.0, R10.0 and Rinf keep 0.87-0.97). There the
+# expansion is unreliable in either direction: the cost is far from quadratic, and some fits end in other
+# local minima (the Quick-start store: R0.5's tau_m spread 11x the prediction), which it does not describe.
 CURVATURE_WARN = 0.8
+COMPARE_FACTOR = 1.25  # --compare marks a predicted / observed std ratio outside [1/1.25, 1.25] (issue 9's target)
+MIN_FITS = 20  # --compare: fewer fits of a condition in the store are too few to judge a spread
 
 
 class ParameterPrediction(BaseModel):
@@ -444,8 +447,10 @@ def predict_run(run, model=None, second_order: bool = True) -> ConditionPredicti
                 if curvature < CURVATURE_WARN:
                     warning = (f"uncertain prediction: at the pseudo-true point the residual curvature removes "
                                f"{100 * (1 - curvature):.0f} % of the cost's Gauss-Newton curvature in one direction "
-                               f"(more than {100 * (1 - CURVATURE_WARN):.0f} %); the std may be over-stated there, "
-                               "std_first is the first-order value")
+                               f"(more than {100 * (1 - CURVATURE_WARN):.0f} %): the expansion is unreliable there (the cost is "
+                               "far from quadratic, and fits may end in other local minima, which the prediction "
+                               "does not describe), so the spread may be larger or smaller; std_first is the "
+                               "first-order value")
                 std = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
     rel = std / np.abs(theta)
     if reason is None and np.nanmax(rel) > REL_STD_LIMIT:
@@ -518,6 +523,56 @@ def load_design_config(data: dict[str, Any], model: str | None = None,
     return config, design
 
 
+def store_config(store_path):
+    """The sweep configuration (SweepConfig) a results store was run with, as the store saved it."""
+    from pydantic import ValidationError
+
+    from pilotsim.errors import describe_validation_error
+    from pilotsim.store import Store
+    from pilotsim.sweep import SweepConfig
+
+    with Store.open(store_path) as store:
+        saved = store.meta("config")
+    if not isinstance(saved, dict):
+        raise PilotsimError(f"{store_path}: the store holds no sweep configuration")
+    try:
+        return SweepConfig.from_store(saved)
+    except ValidationError as exc:
+        raise PilotsimError(describe_validation_error(exc, f"{store_path}'s configuration")) from None
+
+
+def _run_settings(config) -> dict[str, Any]:
+    """The run settings a prediction depends on beyond each condition's own definition (its target,
+    disturbance and run overrides are compared per condition): the model's true parameters in full."""
+    from pilotsim.plant import parse_controlled_element
+    from pilotsim.simulate import build_model
+
+    run = config.run
+    d = run.model_dump(mode="json", exclude={"target", "disturbance", "seed", "params"})
+    model = build_model(run, parse_controlled_element(run.controlled_element))
+    d["params"] = model.as_dict(model.vector(run.params))
+    return d
+
+
+def run_differences(given, stored) -> list[str]:
+    """Where the run settings of two sweep configs differ, as 'key (STORED there, GIVEN given)' (params by name)."""
+    a, b = _run_settings(given), _run_settings(stored)
+    out = []
+
+    def show(v) -> str:
+        text = repr(v)
+        return text if len(text) <= 40 else text[:37] + "..."
+
+    for k in sorted(set(a) | set(b)):
+        if k == "params" and a.get("model") == b.get("model"):
+            for p in a["params"]:
+                if a["params"][p] != b["params"].get(p):
+                    out.append(f"params.{p} ({b['params'].get(p):g} there, {a['params'][p]:g} given)")
+        elif k != "params" and a.get(k) != b.get(k):
+            out.append(f"{k} ({show(b.get(k))} there, {show(a.get(k))} given)")
+    return out
+
+
 def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[str, float | None]]]:
     """Per condition and parameter: predicted std, the Monte-Carlo spread in the store, their ratio.
 
@@ -542,6 +597,9 @@ def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[s
                                 f"{pred.definition} predicted)")
         per = {}
         for k, pp in pred.parameters.items():
+            if any(k not in e for e in est):
+                raise PilotsimError(f"{store_path}: the estimates of condition {cond} have no {k} (the store was "
+                                    f"swept with another model than {design.model})")
             x = np.array([e[k] for e in est], float)
             sd = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
             per[k] = {"predicted_std": pp.std, "mc_std": sd, "ratio": pp.std / sd if sd > 0 else None,
@@ -553,9 +611,16 @@ def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[s
     return out
 
 
+def _fits(per: dict[str, dict[str, Any]]) -> int:
+    """The number of fits behind one condition's comparison."""
+    return min((v["n"] for v in per.values()), default=0)
+
+
 def design_json(design: Design, comparison: dict | None = None) -> dict[str, Any]:
     """The ``--json`` object: {"model", "conditions": {NAME: {identifiable, condition_number, reason,
-    parameters: {P: {true, std, std_pct, ...}}, ...}}}; non-finite numbers become null."""
+    parameters: {P: {true, std, std_pct, ...}}, ...}}}; non-finite numbers become null. With a comparison:
+    per compared condition "monte_carlo" (per parameter) and "monte_carlo_too_few" (fewer than MIN_FITS fits),
+    and at the top "not_in_store" (the predicted conditions the store holds no fits of)."""
     from pilotsim.report import json_numbers
 
     d = design.model_dump()
@@ -564,6 +629,8 @@ def design_json(design: Design, comparison: dict | None = None) -> dict[str, Any
     if comparison:
         for c, per in comparison.items():
             d["conditions"][c]["monte_carlo"] = per
+            d["conditions"][c]["monte_carlo_too_few"] = _fits(per) < MIN_FITS
+        d["not_in_store"] = [c for c in design.conditions if c not in comparison]
     return json_safe(d)
 
 
@@ -601,18 +668,47 @@ def design_text(design: Design, comparison: dict | None = None) -> str:
     if comparison:
         lines.append("")
         lines.append("prediction against the Monte-Carlo spread (ratio = predicted / observed std)")
-        lines.append(f"{'condition':10s} {'parameter':10s} {'predicted':>10s} {'observed':>10s} {'ratio':>6s} {'n':>4s}")
+        lines.append(f"{'condition':10s} {'parameter':10s} {'predicted':>10s} {'observed':>10s} {'ratio':>7s} {'n':>4s}")
+        marked = False
         for c, per in comparison.items():
             for k, v in per.items():
-                ratio = "-" if v["ratio"] is None else f"{v['ratio']:.2f}"
-                lines.append(f"{c:10s} {k:10s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {ratio:>6s} {v['n']:4d}")
+                if v["ratio"] is None:
+                    ratio = "-"
+                else:
+                    far = not 1 / COMPARE_FACTOR <= v["ratio"] <= COMPARE_FACTOR
+                    marked |= far
+                    ratio = f"{v['ratio']:.2f}" + ("!" if far else " ")
+                lines.append(f"{c:10s} {k:10s} {v['predicted_std']:10.4g} {v['mc_std']:10.4g} {ratio:>7s} {v['n']:4d}")
+        if marked:
+            lines.append(f"!: the prediction is more than a factor {COMPARE_FACTOR:g} from the observed spread")
+        for c, per in comparison.items():
+            if _fits(per) < MIN_FITS:
+                lines.append(f"{c}: only {_fits(per)} fit(s) in the store, too few to judge a spread "
+                             f"(at least {MIN_FITS})")
+        missing = [c for c in conds if c not in comparison]
+        if missing:
+            lines.append(f"not in the store (not compared): {', '.join(missing)}")
     return "\n".join(lines)
 
 
 def run_design(data: dict[str, Any], names: list[str] | None = None, model: str | None = None,
                params: dict[str, float] | None = None, compare: str | None = None) -> dict[str, Any]:
-    """``pilotsim design``: {"design": Design, "json": the --json object, "text": the table}."""
+    """``pilotsim design``: {"design": Design, "json": the --json object, "text": the table}.
+
+    With ``compare`` (a store), the prediction uses the store's own run settings (model, parameters,
+    remnant, loop, timing) where no config, model or parameters are given; given ones must equal the
+    store's, else the comparison is refused (it would be of two different experiments).
+    """
     config, _ = load_design_config(data, model, params)
+    if compare:
+        stored = store_config(compare)
+        if data or model is not None or params:
+            diff = run_differences(config, stored)
+            if diff:
+                raise PilotsimError(f"{compare} was swept with other run settings, differs in: {'; '.join(diff)} "
+                                    "(leave out --config/--model/--param to predict with the store's own)")
+        else:
+            config = stored
     design = design_conditions(config, names)
     comparison = compare_with_store(design, compare) if compare else None
     return {"design": design, "json": design_json(design, comparison), "text": design_text(design, comparison)}
@@ -688,6 +784,7 @@ class OptimizeResult(BaseModel):
     evaluations: int
     seconds: float
     interrupted: bool
+    warning: str | None = None  # the designed condition is predicted worse than the reference, why
     toml: str
 
 
@@ -748,6 +845,10 @@ def _with_values(cond, varies: list[Vary], values: np.ndarray):
         if index is None:
             params[param] = float(x)
         else:
+            if param not in params:  # the forcing function's default list (checked by _start_values)
+                from pilotsim.forcing import get_class
+
+                params[param] = get_class(specs[which]["name"]).Params.model_fields[param].default
             lst = list(params[param])
             lst[index] = float(x)
             params[param] = lst
@@ -770,6 +871,9 @@ def _start_values(cond, varies: list[Vary]) -> np.ndarray:
         if param not in fields:
             raise PilotsimError(f"vary {v.key}: forcing function {spec.name!r} has no parameter {param!r} "
                                 f"(it has {', '.join(fields) or 'none'})")
+        if _is_integer(fields[param].annotation, index):
+            raise PilotsimError(f"vary {v.key}: {spec.name}.{param} is an integer parameter; integer parameters "
+                                "cannot be searched (set it in the start condition)")
         value = spec.params.get(param, fields[param].default)
         if index is not None:
             if not isinstance(value, (list, tuple)):
@@ -782,6 +886,23 @@ def _start_values(cond, varies: list[Vary]) -> np.ndarray:
             value = (v.lower + v.upper) / 2
         x.append(min(max(float(value), v.lower), v.upper))
     return np.array(x)
+
+
+def _is_integer(annotation, index: int | None = None) -> bool:
+    """Whether a forcing-function parameter declared as ``annotation`` (its pydantic field's type) holds an
+    integer, or with ``index`` an integer element (list[int], tuple[int, ...]); Optional[int] counts."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        kinds = [a for a in args if a is not type(None)]
+        return bool(kinds) and all(_is_integer(a, index) for a in kinds)
+    if index is not None:
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return index < len(args) and _is_integer(args[index])
+        return bool(args) and _is_integer(args[0])
+    return annotation is int
 
 
 def _check_ranges(cond, varies: list[Vary], x0: np.ndarray) -> None:
@@ -841,10 +962,7 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
         raise PilotsimError("--optimize needs something to vary (--vary KEY=LOW:HIGH or [design.vary])")
     start = start or table.get("start") or "Rinf"
     name = name or table.get("name") or "OPT"
-    max_seconds = float(max_seconds or table.get("max_seconds") or 100.0)
-    max_evaluations = int(max_evaluations or table.get("max_evaluations") or 2000)
-    if not max_seconds > 0 or max_evaluations < 1:
-        raise PilotsimError("max_seconds must be positive and max_evaluations at least 1")
+    max_seconds, max_evaluations = budget_settings(table, max_seconds, max_evaluations)
     from pilotsim.sweep import builtin_condition
 
     if builtin_condition(name) is not None or name in config.conditions:
@@ -943,6 +1061,11 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
                             f"{ref_pred.target_variance:.4g} deg^2 and disturbance variance <= "
                             f"{ref_pred.disturbance_variance:.4g} deg^2 of {ref_name}, and the forcing functions' "
                             "own rules); widen the ranges or choose another start")
+    worse = None
+    if state["best"] > ref_crit:
+        worse = (f"the designed condition {name} is predicted worse than the reference {ref_name} (criterion "
+                 f"{state['best']:.4g} against {ref_crit:.4g}): no design within the ranges beats it; widen the "
+                 "ranges, start elsewhere (--start) or use the reference itself")
     best_vals = values_of(state["best_z"])
     designed = _with_values(start_cond, varies, best_vals)
     definition = designed.model_dump()
@@ -962,7 +1085,25 @@ def optimize(data: dict[str, Any], varies: list[Vary] | None = None, start: str 
                           designed=definition, prediction=state["best_pred"], reference_prediction=ref_pred,
                           start_prediction=state["start_pred"] or state["best_pred"],
                           criterion_value=state["best"], reference_criterion=ref_crit, evaluations=state["n"],
-                          seconds=time.perf_counter() - t0, interrupted=interrupted, toml=text)
+                          seconds=time.perf_counter() - t0, interrupted=interrupted, toml=text,
+                          warning=worse)
+
+
+def budget_settings(table: dict[str, Any], max_seconds: float | None = None,
+                    max_evaluations: int | None = None) -> tuple[float, int]:
+    """(max_seconds, max_evaluations) of a search: the arguments, else the [design] table's, else 100 s and
+    2000; a given 0 is refused like any other value out of range, never replaced by the default."""
+    if max_seconds is None:
+        max_seconds = table.get("max_seconds", 100.0)
+    if max_evaluations is None:
+        max_evaluations = table.get("max_evaluations", 2000)
+    ok_s = isinstance(max_seconds, (int, float)) and not isinstance(max_seconds, bool) and max_seconds > 0
+    ok_n = (isinstance(max_evaluations, (int, float)) and not isinstance(max_evaluations, bool)
+            and max_evaluations >= 1 and float(max_evaluations).is_integer())
+    if not (ok_s and ok_n):
+        raise PilotsimError(f"max_seconds must be positive and max_evaluations at least 1 (got max_seconds="
+                            f"{max_seconds!r}, max_evaluations={max_evaluations!r})")
+    return float(max_seconds), int(max_evaluations)
 
 
 def _run_of(config, cond):
@@ -994,10 +1135,10 @@ def _output_config(config, name: str, definition: dict[str, Any], reference: str
 
 def optimize_text(res: OptimizeResult) -> str:
     """The designed condition against the reference and the start, parameter by parameter."""
+    gain = 100 * (1 - res.prediction.mean_rel_std_pct / res.reference_prediction.mean_rel_std_pct)
     lines = [f"{res.name}: predicted mean relative std {res.prediction.mean_rel_std_pct:.2f} % against "
              f"{res.reference_prediction.mean_rel_std_pct:.2f} % for {res.reference} "
-             f"({100 * (1 - res.prediction.mean_rel_std_pct / res.reference_prediction.mean_rel_std_pct):+.1f} % "
-             f"better); criterion {res.criterion_value:.4g} against {res.reference_criterion:.4g}; "
+             f"({abs(gain):.1f} % {'better' if gain >= 0 else 'worse'}); criterion {res.criterion_value:.4g} against {res.reference_criterion:.4g}; "
              f"{res.evaluations} designs in {res.seconds:.1f} s" + (" (interrupted: best so far)" if res.interrupted
                                                                      else "")]
     lines.append(f"variances over the window, deg^2: target {res.prediction.target_variance:.4g} "
@@ -1009,7 +1150,35 @@ def optimize_text(res: OptimizeResult) -> str:
         change = 100 * (p.std_pct / r - 1)
         lines.append(f"{k:10s} {r:10.2f} {p.std_pct:10.2f} {change:+7.1f}%" + ("  (worse)" if change > 0 else ""))
     lines.append("searched numbers: " + ", ".join(f"{k}={v:.4g}" for k, v in res.values.items()))
+    if res.warning:
+        lines.append(f"warning: {res.warning}")
     return "\n".join(lines)
+
+
+def check_writable(path) -> None:
+    """Refuse, before any work, an output path that cannot be written: a missing folder, a folder that is
+    not one (a path under a regular file), a folder that refuses new files (/proc), or a folder as the path."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    p = Path(path)
+    parent = p.parent
+    if p.is_dir():
+        raise PilotsimError(f"{p}: is a folder; give a file name")
+    for q in (parent, *parent.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise PilotsimError(f"{p}: cannot write there ({q} is a file, not a folder)")
+            break
+    if not parent.exists():
+        raise PilotsimError(f"{p}: folder {parent} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise PilotsimError(f"{p}: cannot write there ({exc.strerror or type(exc).__name__})") from None
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def run_optimize(data, vary: list[str], start, reference, focus, name, max_seconds, model, params, output,
@@ -1019,15 +1188,15 @@ def run_optimize(data, vary: list[str], start, reference, focus, name, max_secon
 
     varies = [parse_vary(v) for v in vary] if vary else None
     focus_list = [f.strip() for f in focus.split(",") if f.strip()] if isinstance(focus, str) else focus
-    if output is not None and not Path(output).parent.exists():
-        raise PilotsimError(f"{output}: folder {Path(output).parent} does not exist")
-    budget: dict[str, int] = {}
+    if output is not None:
+        check_writable(output)  # before the search, not after it
+    table = data.get("design") if isinstance(data.get("design"), dict) else {}
+    total = budget_settings(table, max_seconds)[1]
 
     def prog(n, best, ref):
         if progress:
-            progress(n, best, ref, budget["total"])
+            progress(n, best, ref, total)
 
-    budget["total"] = int((data.get("design") or {}).get("max_evaluations") or 2000)
     res = optimize(data, varies, start, reference, focus_list, name, max_seconds, None, model, params, prog)
     text = optimize_text(res)
     if output is not None:

@@ -273,8 +273,8 @@ def test_shipped_design_runs_as_a_sweep_config_and_beats_its_reference_in_predic
 
 
 def test_a_condition_whose_residual_curvature_dominates_is_marked_uncertain():
-    """R0.5 keeps 0.46 of its Gauss-Newton curvature in one direction (docs/design.md: its second-order
-    spread is over-stated up to 2x); MS keeps 0.93. The warning names the share and points to std_first."""
+    """R0.5 keeps 0.46 of its Gauss-Newton curvature in one direction (docs/design.md); MS keeps 0.93. The
+    warning names the share and points to std_first."""
     config = SweepConfig(select=["MS", "R0.5"])
     ms, slow = (predict_run(config.condition_run(c)) for c in ("MS", "R0.5"))
     assert ms.warning is None and 0.8 < ms.curvature_ratio <= 1.0
