@@ -90,9 +90,10 @@ def simulate(target, target_param, disturbance, disturbance_param, model, param,
              controlled_element, stick_gain, remnant_ratio, seed, duration, measurement_window, fs, display, motion,
              config_file, output) -> None:
     """Simulate the closed loop and write the run in the exchange format."""
-    from pilotsim.io import write_record
+    from pilotsim.io import check_writable, write_record
     from pilotsim.simulate import simulate_config
 
+    check_writable(output)
     cfg = load_toml(config_file)
     for key, name, params in (("target", target, target_param), ("disturbance", disturbance, disturbance_param)):
         spec = dict(cfg.get(key) or {})
@@ -173,10 +174,12 @@ def plugins(as_json: bool) -> None:
 def identify(data, model, estimator, window, group, validate, validate_group, initial, seed, as_json, output) -> None:
     """Estimate pilot-model parameters from measured e, x and u (maximum likelihood, output error)."""
     from pilotsim.identify import identify_file
-    from pilotsim.io import atomic_write
+    from pilotsim.io import atomic_write, check_writable
 
     if window is not None and not window > 0:
         raise click.UsageError(f"--window must be positive, got {window:g}")
+    if output:
+        check_writable(output, directory=Path(output).suffix.lower() not in (".json", ".jsonl"))
     rows = []
     for path in data:
         row = identify_file(path, model, estimator, window, group, validate, validate_group, seed, initial)
@@ -228,7 +231,10 @@ def _print_fit(row: dict) -> None:
               type=click.Path(dir_okay=False), help="SQLite results store; an existing one is resumed.")
 @click.option("--new", is_flag=True, help="Replace an existing store instead of resuming it.")
 @click.option("--seed", type=int, help="Sweep seed (default 0).")
-@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False),
+              help="TOML sweep config: ramps, select (or conditions = [...]), realizations, estimator, seed, "
+              "[run], [ramp_params], [conditions.NAME]; options override it. --workers, --scheduler, --store "
+              "and --new are options only.")
 @_errors
 def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_path, new, seed, config_file) -> None:
     """Monte-Carlo study: simulate and identify every (condition, realization) into a results store."""
@@ -267,8 +273,11 @@ class _progress_bar:
     def __init__(self, what: str) -> None:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+        from rich.console import Console
+
         self.progress = Progress(TextColumn(what), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False)
+                                 TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False,
+                                 console=Console(stderr=True))  # stdout holds only the results
         self.task = None
         self.start = None
 
@@ -288,7 +297,8 @@ class _progress_bar:
         return update
 
     def __exit__(self, *exc) -> None:
-        self.progress.stop()
+        if self.task is not None:  # never started: stopping would print an empty line
+            self.progress.stop()
 
 
 @cli.command()
@@ -298,8 +308,11 @@ class _progress_bar:
 @_errors
 def report(store, out_dir, as_json) -> None:
     """Bias, spread and normality of the estimates in a results store; figures with -o DIR."""
+    from pilotsim.io import check_writable
     from pilotsim.report import load, summary_json, write_report
 
+    if out_dir:
+        check_writable(out_dir, directory=True)
     if as_json:
         click.echo(json.dumps(summary_json(store)))
     if out_dir:
@@ -360,8 +373,10 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
              validate_group, seed, display, motion, as_json, out_dir) -> None:
     """Find what a model misses in measured data, add it, and show the gap shrink."""
     from pilotsim.diagnose import diagnose as run
-    from pilotsim.io import read_record
+    from pilotsim.io import check_writable, read_record
 
+    if out_dir:
+        check_writable(out_dir, directory=True)
     if not 0 < alpha < 1:
         raise click.UsageError(f"--alpha must be between 0 and 1 (exclusive), got {alpha:g}")
     if max_steps < 0:

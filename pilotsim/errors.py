@@ -21,6 +21,9 @@ def describe_validation_error(exc: ValidationError, what: str = "") -> str:
         where = f"{loc}: " if loc else ""
         if loc and err.get("type") != "missing" and not isinstance(given, (dict, list)):
             parts.append(f"{where}{msg} (got {given!r})")
+        elif loc and err.get("type") == "extra_forbidden":  # a table: its start names what it was
+            text = repr(given)
+            parts.append(f"{where}{msg} (got {text if len(text) <= 40 else text[:37] + '...'})")
         else:
             parts.append(f"{where}{msg}")
     prefix = f"{what}: " if what else ""

@@ -204,21 +204,73 @@ def _meta_text(value: Any) -> str:
     return json.dumps(value, separators=(",", ":"))
 
 
+def _umask() -> int:
+    """The process's umask (read without changing it where /proc tells it; else set and restored)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def check_writable(path: str | os.PathLike, directory: bool = False) -> Path:
+    """Refuse, before any long work, an output ``path`` that cannot be written: its folder is missing,
+    is not a folder or does not take new files (``/proc``, a read-only disk, no permission), or the path
+    is a folder where a file is wanted (``directory=False``) or a file where a folder is wanted
+    (``directory=True``: an HTML report's folder, made or filled). Probes with a temporary entry that
+    is removed at once, so nothing is left on disk. Returns the path; raises a one-line PilotsimError."""
+    p = Path(path)
+    if p.exists() or p.is_symlink():
+        if directory and not p.is_dir():
+            raise PilotsimError(f"{p}: exists and is not a folder")
+        if not directory and p.is_dir():
+            raise PilotsimError(f"{p}: is a folder, not a file")
+    parent = p.parent
+    if not parent.exists():
+        raise PilotsimError(f"{p}: folder {parent} does not exist")
+    if not parent.is_dir():
+        raise PilotsimError(f"{p}: {parent} is not a folder")
+    probes = [parent] + ([p] if directory and p.is_dir() else [])
+    for where in probes:
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=where)
+        except OSError as exc:
+            raise PilotsimError(f"{p}: cannot write in folder {where} ({_reason(exc)})") from None
+        os.close(fd)
+        os.unlink(tmp)
+    return p
+
+
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it into place."""
+    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it into place.
+    The file gets the mode a plain ``open()`` would give (0666 less the umask); a path that cannot be
+    written is a one-line PilotsimError naming it, and leaves nothing behind."""
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise PilotsimError(f"{path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    check_writable(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    except OSError as exc:
+        raise PilotsimError(f"{path}: cannot write in folder {path.parent} ({_reason(exc)})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp makes 0600
             write(fh)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):
+            raise PilotsimError(f"{path}: cannot write ({_reason(exc)})") from None
         raise
 
 

@@ -31,6 +31,8 @@ REMNANT_ORDER = 4
 # lightly damped for the record) or the anti-causal image of an unstable pole; a stable loop leaves
 # only band-limiting leakage there (about 3e-5 of the peak for the paper's loop).
 _TAIL_TOLERANCE = 1e-3
+NOT_EXCITED = ("the forcing functions do not excite the loop (the pilot's noise-free output is zero): "
+               "no parameter can be identified")
 
 
 @dataclass
@@ -237,3 +239,21 @@ def simulate(config: RunConfig) -> DataRecord:
 def simulate_config(config: RunConfig | dict) -> DataRecord:
     """:func:`simulate` from a RunConfig or a plain dict (validated, errors in one line)."""
     return simulate(prepare_run(config).config)
+
+
+def check_run(config: RunConfig | dict) -> PreparedRun:
+    """What :func:`prepare_run` checks, and that the noise-free loop is stable and excited by the
+    forcing functions (else no parameter can be identified): what a sweep checks of every condition
+    before it creates its store. Cheap: one noise-free run of the linear part, no remnant."""
+    run = prepare_run(config)
+    cfg, ctx = run.config, run.context
+    n = int(round(cfg.duration * cfg.fs))
+    nw = int(round(cfg.measurement_window * cfg.fs))
+    t = np.arange(n) / cfg.fs
+    ft = evaluate(run.target, t, ctx)
+    fd = evaluate(run.disturbance, t, ctx)
+    det = simulate_loop(run.model.linear_part(), run.theta, run.controlled_element, cfg.stick_gain, ft, fd, cfg.fs,
+                        None, 0.0, nw, cfg.remnant_time_constant, ft_spectrum=analytic_spectrum(run.target, ctx))
+    if not float(np.var(det.u[-nw:])) > 0:
+        raise PilotsimError(NOT_EXCITED)
+    return run

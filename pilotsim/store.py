@@ -36,6 +36,35 @@ _SCHEMA = ("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NO
            + ", PRIMARY KEY (condition, realization));")
 
 
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict) and value:
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: value}
+
+
+def _short_value(value: Any, width: int = 32) -> str:
+    text = "(none)" if value is _MISSING else json.dumps(value, default=str)
+    return text if len(text) <= width else text[:width - 3] + "..."
+
+
+_MISSING = object()
+
+
+def describe_difference(theirs: Any, ours: Any, limit: int = 3) -> str:
+    """Where two definitions (nested dicts) differ, in one short line: ``key: old there, new now``
+    for the first ``limit`` differing leaves (dotted keys), values shortened."""
+    a, b = _flat(theirs), _flat(ours)
+    keys = [k for k in dict.fromkeys([*a, *b]) if a.get(k, _MISSING) != b.get(k, _MISSING)]
+    parts = [f"{k or 'value'}: {_short_value(a.get(k, _MISSING))} there, {_short_value(b.get(k, _MISSING))} now"
+             for k in keys[:limit]]
+    if len(keys) > limit:
+        parts.append(f"and {len(keys) - limit} more")
+    return "; ".join(parts) or "no difference"
+
+
 class Store:
     """A results store on disk. Use ``Store.create`` for a new sweep and ``Store.open`` to read."""
 
@@ -86,11 +115,10 @@ class Store:
             store = cls.open(p)
             theirs = store.meta("identity")
             if theirs != identity:
-                diff = sorted(k for k in set(theirs or {}) | set(identity)
-                              if (theirs or {}).get(k) != identity.get(k))
                 store.close()
-                raise PilotsimError(f"{p} holds a sweep with another configuration (differs in: "
-                                    f"{', '.join(diff)}); use --new to replace it or --store for another file")
+                raise PilotsimError(f"{p} holds a sweep with another configuration "
+                                    f"({describe_difference(theirs or {}, identity)}); "
+                                    "use --new to replace it or --store for another file")
             try:
                 store.check_conditions(conditions or {})
             except PilotsimError:
@@ -122,8 +150,8 @@ class Store:
         for name, definition in conditions.items():
             if name in have and name in theirs and theirs[name] != definition:
                 raise PilotsimError(f"{self.path}: condition {name} holds results of another definition "
-                                    f"({theirs[name]} there, {definition} now); use --new to replace the store, "
-                                    "--store for another file, or another condition name")
+                                    f"({describe_difference(theirs[name], definition)}); use --new to replace "
+                                    "the store, --store for another file, or another condition name")
 
     def columns(self) -> list[str]:
         return [r[1] for r in self.conn.execute("PRAGMA table_info(results)")]

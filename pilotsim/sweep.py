@@ -39,6 +39,10 @@ CONDITION_RUN_KEYS = ("controlled_element", "stick_gain", "remnant_ratio", "remn
 _RUN_SET_BY_SWEEP = {"target": "a sweep sets the target per condition: define a [conditions.NAME] table instead",
                      "seed": "a sweep sets each run's noise seed from its own seed: give seed at the top level"}
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.+-]*$")
+# Keys of a sweep config that belong elsewhere: refused, with where they go.
+_NOT_SWEEP_KEYS = {"design": "the [design] table is read by `pilotsim design --optimize`, not by `pilotsim sweep`",
+                   "workers": "give --workers on the command line", "store": "give --store on the command line",
+                   "scheduler": "give --scheduler on the command line", "new": "give --new on the command line"}
 
 
 def condition_name(rate: float) -> str:
@@ -139,6 +143,11 @@ class SweepConfig(BaseModel):
         if not isinstance(data, dict):
             return data
         data = dict(data)
+        unknown = [k for k in data if k not in cls.model_fields]
+        if unknown:
+            k = unknown[0]
+            why = _NOT_SWEEP_KEYS.get(k) or f"a sweep config takes {', '.join(cls.model_fields)}"
+            raise ValueError(f"unknown key {k!r} in the sweep config ({why})")
         if isinstance(data.get("conditions"), list):
             if data.get("select") is not None:
                 raise ValueError("give the conditions to run either as a list in 'conditions' or in 'select'")
@@ -235,12 +244,13 @@ class SweepConfig(BaseModel):
         return {n: c.target for n, c in self.resolved().items()}
 
     def check(self) -> dict[str, RunConfig]:
-        """Resolve every condition and build each one's forcing functions, so that an unknown plugin,
-        parameter or condition fails before anything is written; the runs by condition."""
+        """Resolve every condition, build each one's forcing functions and check its run (model, pilot
+        parameters, a stable and excited loop: :func:`pilotsim.simulate.check_run`), so that a bad
+        condition or run setting fails before anything is written; the runs by condition."""
         from pilotsim.forcing import create
         from pilotsim.forcing.registry import evaluate
         from pilotsim.plant import parse_controlled_element
-        from pilotsim.simulate import forcing_context
+        from pilotsim.simulate import check_run, forcing_context
 
         runs = {n: self.condition_run(n) for n in self.resolved()}
         for n, run in runs.items():
@@ -252,6 +262,11 @@ class SweepConfig(BaseModel):
                     evaluate(ff, t[:2], ctx)
                 except PilotsimError as exc:
                     raise PilotsimError(f"condition {n}, {what}: {exc}") from None
+        for n, run in runs.items():
+            try:
+                check_run(run)
+            except PilotsimError as exc:
+                raise PilotsimError(f"condition {n}: {exc}") from None
         return runs
 
     def identity(self) -> dict[str, Any]:
@@ -447,7 +462,12 @@ def _quiet_client():
 def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sqlite", workers: int | None = None,
               scheduler: str | None = None, client=None, new: bool = False,
               progress: Progress | None = None) -> SweepSummary:
-    """Run (or resume) a sweep into an SQLite store; every finished row is committed at once."""
+    """Run (or resume) a sweep into an SQLite store; every finished row is committed at once.
+    Everything that can be checked is checked before the store is created; a store this call created
+    is removed again if the sweep fails before its first row (it would only block the corrected rerun)."""
+    from pilotsim.io import check_writable
+
+    check_writable(store_path)
     runs = config.check()
     # python mode: JSON mode would turn an infinite rate in a plugin's free-form params into null
     conditions = {n: c.model_dump() for n, c in config.resolved().items()}
@@ -462,7 +482,14 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
                                  progress)
 
 
+def _remove_store(path: Path) -> None:
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(path) + suffix).unlink(missing_ok=True)
+
+
 def _sweep_into_store(config, runs, conditions, store_path, workers, client, own_client, new, progress):
+    created = new or not Path(store_path).exists()
+    store = None
     try:
         store = Store.for_sweep(store_path, config.model_dump(), config.identity(), new=new,
                                 conditions=conditions)
@@ -495,6 +522,17 @@ def _sweep_into_store(config, runs, conditions, store_path, workers, client, own
                                   f"are committed in {store.path}; start a scheduler and workers and run "
                                   "the same command again to resume") from None
             return SweepSummary(store.path, total, already, len(tasks))
+    except Exception as exc:
+        if created and store is not None and not isinstance(exc, SweepInterrupted):
+            try:
+                empty = Store.open(store.path)
+                with empty:
+                    rows = empty.count()
+            except PilotsimError:
+                rows = 0
+            if rows == 0:
+                _remove_store(store.path)
+        raise
     finally:
         if own_client is not None:
             own_client.close()
