@@ -238,8 +238,10 @@ def _print_fit(row: dict) -> None:
 @_errors
 def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_path, new, seed, config_file) -> None:
     """Monte-Carlo study: simulate and identify every (condition, realization) into a results store."""
+    from pilotsim.io import check_writable
     from pilotsim.sweep import SweepConfig, SweepInterrupted, parse_ramps, run_sweep
 
+    check_writable(store_path)
     cfg = load_toml(config_file)
     if ramps is not None:
         cfg["ramps"] = parse_ramps(ramps)
