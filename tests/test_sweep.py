@@ -79,7 +79,7 @@ def test_resume_runs_only_what_is_missing(reference_store, tmp_path):
 def test_other_configuration_is_refused_unless_new(reference_store, tmp_path):
     path = tmp_path / "s.sqlite"
     run_sweep(SweepConfig(**SMALL), path, workers=1)
-    with pytest.raises(PilotsimError, match="another configuration \\(differs in: seed\\)"):
+    with pytest.raises(PilotsimError, match="another configuration \\(seed: 0 there, 5 now\\)"):
         run_sweep(SweepConfig(**SMALL, seed=5), path, workers=1)
     summary = run_sweep(SweepConfig(conditions=["MS"], realizations=1, seed=5), path, workers=1, new=True)
     assert summary.ran == 1 and len(rows_of(path)) == 1
