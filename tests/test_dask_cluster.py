@@ -99,7 +99,7 @@ def test_lost_scheduler_stops_with_one_line_and_the_same_command_resumes(tmp_pat
                 proc.kill()
                 proc.wait()
     assert proc.returncode == 1, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("identifications")]  # progress
     assert len(lines) == 1 and "Traceback" not in err, err
     assert "lost the Dask scheduler at " + address in lines[0]
     assert "run the same command again to resume" in lines[0]
