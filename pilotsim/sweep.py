@@ -489,7 +489,7 @@ def _remove_store(path: Path) -> None:
 
 def _sweep_into_store(config, runs, conditions, store_path, workers, client, own_client, new, progress):
     created = new or not Path(store_path).exists()
-    store = None
+    store, count = None, 0
     try:
         store = Store.for_sweep(store_path, config.model_dump(), config.identity(), new=new,
                                 conditions=conditions)
@@ -523,15 +523,8 @@ def _sweep_into_store(config, runs, conditions, store_path, workers, client, own
                                   "the same command again to resume") from None
             return SweepSummary(store.path, total, already, len(tasks))
     except Exception as exc:
-        if created and store is not None and not isinstance(exc, SweepInterrupted):
-            try:
-                empty = Store.open(store.path)
-                with empty:
-                    rows = empty.count()
-            except PilotsimError:
-                rows = 0
-            if rows == 0:
-                _remove_store(store.path)
+        if created and store is not None and count == 0 and not isinstance(exc, SweepInterrupted):
+            _remove_store(store.path)  # closed by its with block; holds nothing but the configuration
         raise
     finally:
         if own_client is not None:
