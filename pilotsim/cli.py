@@ -90,9 +90,10 @@ def simulate(target, target_param, disturbance, disturbance_param, model, param,
              controlled_element, stick_gain, remnant_ratio, seed, duration, measurement_window, fs, display, motion,
              config_file, output) -> None:
     """Simulate the closed loop and write the run in the exchange format."""
-    from pilotsim.io import write_record
+    from pilotsim.io import check_writable, write_record
     from pilotsim.simulate import simulate_config
 
+    check_writable(output)
     cfg = load_toml(config_file)
     for key, name, params in (("target", target, target_param), ("disturbance", disturbance, disturbance_param)):
         spec = dict(cfg.get(key) or {})
@@ -173,10 +174,12 @@ def plugins(as_json: bool) -> None:
 def identify(data, model, estimator, window, group, validate, validate_group, initial, seed, as_json, output) -> None:
     """Estimate pilot-model parameters from measured e, x and u (maximum likelihood, output error)."""
     from pilotsim.identify import identify_file
-    from pilotsim.io import atomic_write
+    from pilotsim.io import atomic_write, check_writable
 
     if window is not None and not window > 0:
         raise click.UsageError(f"--window must be positive, got {window:g}")
+    if output:
+        check_writable(output, directory=Path(output).suffix.lower() not in (".json", ".jsonl"))
     rows = []
     for path in data:
         row = identify_file(path, model, estimator, window, group, validate, validate_group, seed, initial)
@@ -228,12 +231,17 @@ def _print_fit(row: dict) -> None:
               type=click.Path(dir_okay=False), help="SQLite results store; an existing one is resumed.")
 @click.option("--new", is_flag=True, help="Replace an existing store instead of resuming it.")
 @click.option("--seed", type=int, help="Sweep seed (default 0).")
-@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML file with these settings.")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False),
+              help="TOML sweep config: ramps, select (or conditions = [...]), realizations, estimator, seed, "
+              "[run], [ramp_params], [conditions.NAME]; options override it. --workers, --scheduler, --store "
+              "and --new are options only.")
 @_errors
 def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_path, new, seed, config_file) -> None:
     """Monte-Carlo study: simulate and identify every (condition, realization) into a results store."""
+    from pilotsim.io import check_writable
     from pilotsim.sweep import SweepConfig, SweepInterrupted, parse_ramps, run_sweep
 
+    check_writable(store_path)
     cfg = load_toml(config_file)
     if ramps is not None:
         cfg["ramps"] = parse_ramps(ramps)
@@ -264,13 +272,13 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
 class _progress_bar:
     """A rich progress bar with rate and time left, fed (done, total) by the library."""
 
-    def __init__(self, what: str, err: bool = False) -> None:
+    def __init__(self, what: str) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         self.progress = Progress(TextColumn(what), BarColumn(), MofNCompleteColumn(),
                                  TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=False,
-                                 console=Console(stderr=True) if err else None)  # err: stdout stays the result
+                                 console=Console(stderr=True))  # stdout holds only the results
         self.task = None
         self.start = None
 
@@ -290,7 +298,8 @@ class _progress_bar:
         return update
 
     def __exit__(self, *exc) -> None:
-        self.progress.stop()
+        if self.task is not None:  # never started: stopping would print an empty line
+            self.progress.stop()
 
 
 @cli.command()
@@ -300,8 +309,11 @@ class _progress_bar:
 @_errors
 def report(store, out_dir, as_json) -> None:
     """Bias, spread and normality of the estimates in a results store; figures with -o DIR."""
+    from pilotsim.io import check_writable
     from pilotsim.report import load, summary_json, write_report
 
+    if out_dir:
+        check_writable(out_dir, directory=True)
     if as_json:
         click.echo(json.dumps(summary_json(store)))
     if out_dir:
@@ -362,8 +374,10 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
              validate_group, seed, display, motion, as_json, out_dir) -> None:
     """Find what a model misses in measured data, add it, and show the gap shrink."""
     from pilotsim.diagnose import diagnose as run
-    from pilotsim.io import read_record
+    from pilotsim.io import check_writable, read_record
 
+    if out_dir:
+        check_writable(out_dir, directory=True)
     if not 0 < alpha < 1:
         raise click.UsageError(f"--alpha must be between 0 and 1 (exclusive), got {alpha:g}")
     if max_steps < 0:
@@ -521,7 +535,7 @@ def design(conditions, config_file, model, param, compare, as_json, optimize, va
     from pilotsim.design import run_design, run_optimize
 
     if optimize:
-        with _progress_bar("designs evaluated", err=True) as update:
+        with _progress_bar("designs evaluated") as update:
             result = run_optimize(load_toml(config_file), list(vary), start, reference, focus, name, max_seconds,
                                   model, parse_pairs(param, "--param") if param else None, output,
                                   lambda n, best, ref, total: update(n, total))

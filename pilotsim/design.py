@@ -174,8 +174,9 @@ def moments(run, model=None) -> Moments:
     ud = det.u[-nw:]
     vd = float(np.var(ud))
     if not vd > 0:
-        raise PilotsimError("the forcing functions do not excite the loop (the pilot's noise-free output is zero): "
-                            "no parameter can be identified")
+        from pilotsim.simulate import NOT_EXCITED
+
+        raise PilotsimError(NOT_EXCITED)
 
     # Remnant: per unit-variance white sample, as simulate draws it.
     nfft = fft_length(n)
@@ -593,8 +594,10 @@ def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[s
             continue
         stored = defs.get(cond)
         if stored and pred.definition and stored != pred.definition:
-            raise PilotsimError(f"condition {cond} in {store_path} is another experiment ({stored} there, "
-                                f"{pred.definition} predicted)")
+            from pilotsim.store import describe_difference
+
+            raise PilotsimError(f"condition {cond} in {store_path} is another experiment "
+                                f"({describe_difference(stored, pred.definition)})")
         per = {}
         for k, pp in pred.parameters.items():
             if any(k not in e for e in est):
@@ -1155,32 +1158,6 @@ def optimize_text(res: OptimizeResult) -> str:
     return "\n".join(lines)
 
 
-def check_writable(path) -> None:
-    """Refuse, before any work, an output path that cannot be written: a missing folder, a folder that is
-    not one (a path under a regular file), a folder that refuses new files (/proc), or a folder as the path."""
-    import os
-    import tempfile
-    from pathlib import Path
-
-    p = Path(path)
-    parent = p.parent
-    if p.is_dir():
-        raise PilotsimError(f"{p}: is a folder; give a file name")
-    for q in (parent, *parent.parents):
-        if q.exists():
-            if not q.is_dir():
-                raise PilotsimError(f"{p}: cannot write there ({q} is a file, not a folder)")
-            break
-    if not parent.exists():
-        raise PilotsimError(f"{p}: folder {parent} does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise PilotsimError(f"{p}: cannot write there ({exc.strerror or type(exc).__name__})") from None
-    os.close(fd)
-    os.unlink(tmp)
-
-
 def run_optimize(data, vary: list[str], start, reference, focus, name, max_seconds, model, params, output,
                  progress=None) -> dict[str, Any]:
     """``pilotsim design --optimize``: search, then write the TOML (atomically) if ``output`` is given."""
@@ -1189,6 +1166,8 @@ def run_optimize(data, vary: list[str], start, reference, focus, name, max_secon
     varies = [parse_vary(v) for v in vary] if vary else None
     focus_list = [f.strip() for f in focus.split(",") if f.strip()] if isinstance(focus, str) else focus
     if output is not None:
+        from pilotsim.io import check_writable
+
         check_writable(output)  # before the search, not after it
     table = data.get("design") if isinstance(data.get("design"), dict) else {}
     total = budget_settings(table, max_seconds)[1]

@@ -211,18 +211,19 @@ def test_unwritable_output_is_refused_before_the_search(tmp_path, monkeypatch, w
 
 
 @pytest.mark.parametrize("where, message", [
-    ("under_a_file", "is a file, not a folder"),
-    ("under_a_file_deeper", "is a file, not a folder"),
+    ("under_a_file", "afile is not a folder"),
+    ("under_a_file_deeper", "afile is not a folder"),
     ("folder", "is a folder"),
     ("missing", "does not exist"),
 ])
 def test_check_writable_names_the_problem(tmp_path, where, message):
     from pilotsim.errors import PilotsimError
+    from pilotsim.io import check_writable
 
     (tmp_path / "afile").write_text("x")
     path = {"under_a_file": tmp_path / "afile" / "x.toml", "under_a_file_deeper": tmp_path / "afile" / "s" / "x",
             "folder": tmp_path, "missing": tmp_path / "nope" / "x.toml"}[where]
     with pytest.raises(PilotsimError, match=message):
-        design_mod.check_writable(path)
-    design_mod.check_writable(tmp_path / "fine.toml")
+        check_writable(path)
+    check_writable(tmp_path / "fine.toml")
     assert not (tmp_path / "fine.toml").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
