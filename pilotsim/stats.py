@@ -4,8 +4,10 @@
 - std_pct = 100 std / |true| (sample standard deviation, ddof = 1)
 - Lilliefors (statsmodels): D, the largest distance between the empirical distribution and a normal
   one with the sample's mean and standard deviation, and its p-value; ``normal`` is p >= alpha.
-  The p-value comes from a table that ends at 0.001: a p at that floor means p <= 0.001 and is
-  shown so (``p_text``) in the report, CSV and JSON.
+  The p-value comes from a table that ends at 0.001: a p at that floor means p <= 0.001.
+  ``lilliefors_p`` stays a number (0.001 there) and ``lilliefors_p_bound`` is True where it is only
+  an upper bound, so that CSV and JSON hold numbers; the terminal and HTML show ``<= 0.001``
+  (``p_text``).
 """
 
 from __future__ import annotations
@@ -22,11 +24,13 @@ P_FLOOR = 0.001  # smallest p-value statsmodels' Lilliefors table gives; smaller
 
 
 def at_floor(p: float | None) -> bool:
+    """Whether the p-value is the table's floor, so only an upper bound of the true p."""
     return p is not None and p <= P_FLOOR * (1 + 1e-9)
 
 
 def p_text(p: float | None) -> str | float | None:
-    """The p-value as a report shows it: ``"<= 0.001"`` at the table's floor, else the number."""
+    """The p-value as a table shows it (terminal, HTML): ``"<= 0.001"`` at the table's floor, else the
+    number. Files hold the number and ``lilliefors_p_bound`` instead."""
     return f"<= {P_FLOOR:g}" if at_floor(p) else p
 
 
@@ -48,11 +52,15 @@ def parameter_summary(values: np.ndarray, true: float) -> dict[str, Any]:
     mean = float(np.mean(x))
     std = float(np.std(x, ddof=1)) if x.size > 1 else float("nan")
     d, p = lilliefors(x)
+    bound = None if p is None else at_floor(p)
+    if bound:
+        p = P_FLOOR  # the table's floor as it is written, not statsmodels' 0.000999...
     scale = abs(true) if true != 0 else float("nan")
     return {"mean": mean, "bias_pct": 100 * (mean - true) / scale if true != 0 else None,
             "std_pct": 100 * std / scale if true != 0 and math.isfinite(std) else None,
             "std": std if math.isfinite(std) else None,
-            "lilliefors_D": d, "lilliefors_p": p, "normal": None if p is None else bool(p >= ALPHA),
+            "lilliefors_D": d, "lilliefors_p": p,
+            "lilliefors_p_bound": bound, "normal": None if p is None else bool(p >= ALPHA),
             "n": int(x.size), "true": true}
 
 

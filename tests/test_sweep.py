@@ -1,3 +1,5 @@
+import csv
+import io
 import json
 import signal
 import sqlite3
@@ -369,4 +371,28 @@ def test_lilliefors_p_at_the_table_floor_is_shown_as_a_bound():
     assert p_text(0.25) == 0.25 and format_p(0.25) == "0.250"
     from pilotsim.report import _csv_text
 
-    assert ",<= 0.001," in _csv_text({"conditions": {"C": {"P": skewed}}})
+    # files hold the number and a flag saying it is an upper bound, never the display text
+    assert skewed["lilliefors_p_bound"] is True
+    assert parameter_summary(np.random.default_rng(0).normal(1, 0.1, 100), 1.0)["lilliefors_p_bound"] is False
+    assert parameter_summary(np.ones(3), 1.0)["lilliefors_p_bound"] is None  # too few values: no test
+    row = list(csv.DictReader(io.StringIO(_csv_text({"conditions": {"C": {"P": skewed}}}))))[0]
+    assert float(row["lilliefors_p"]) == pytest.approx(P_FLOOR) and row["lilliefors_p_bound"] == "True"
+
+
+def test_summary_files_hold_numbers_in_lilliefors_p():
+    """summary.json (report --json) and summary.csv: lilliefors_p is a number or null in every row, with
+    lilliefors_p_bound saying where it is the table's floor (the shipped study has such rows)."""
+    from pilotsim.report import _csv_text, load, summary_json
+    from pilotsim.stats import P_FLOOR
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    js = summary_json(example)
+    rows = [s for params in js["conditions"].values() for s in params.values()]
+    assert all(isinstance(s["lilliefors_p"], float) for s in rows), [s["lilliefors_p"] for s in rows]
+    bounds = [s for s in rows if s["lilliefors_p_bound"]]
+    assert bounds and all(s["lilliefors_p"] == pytest.approx(P_FLOOR) for s in bounds)
+    assert all(s["lilliefors_p_bound"] is False for s in rows if s["lilliefors_p"] > 2 * P_FLOOR)
+    table = list(csv.DictReader(io.StringIO(_csv_text(load(example)[3]))))
+    assert len(table) == len(rows)
+    assert all(float(r["lilliefors_p"]) > 0 for r in table)  # every cell parses as a number
+    assert sum(r["lilliefors_p_bound"] == "True" for r in table) == len(bounds)

@@ -104,13 +104,17 @@ _BOUNDS = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
 
 def describe_params(params: type[BaseModel]) -> list[dict[str, Any]]:
     """Each field of a parameters model: name, type, default, range (from its ``gt``/``ge``/``lt``/``le``
-    constraints, as text such as ``> 0``), description; JSON-ready."""
+    constraints, as text such as ``> 0``, then any bound on other fields that a model validator checks,
+    declared as text in ``json_schema_extra={"bounds": "< max_amplitude"}``), description; JSON-ready."""
     from pydantic_core import PydanticUndefined
 
     out = []
     for name, f in params.model_fields.items():
         bounds = [f"{sym} {getattr(m, key):g}" for m in f.metadata for key, sym in _BOUNDS.items()
                   if getattr(m, key, None) is not None]
+        extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
+        if extra.get("bounds"):
+            bounds.append(str(extra["bounds"]))
         default = f.default if f.default is not PydanticUndefined else None
         if f.default_factory is not None:
             default = f.default_factory()

@@ -77,12 +77,13 @@ def json_numbers(obj):
 
 
 def summary_json(store_path) -> dict:
-    """Per condition and parameter: mean, bias, spread, Lilliefors D and p ("<= 0.001" at the table's
-    floor), n, normal; ``definitions``: each condition's target, disturbance and run overrides."""
+    """Per condition and parameter: mean, bias, spread, Lilliefors D and p (numbers; p is 0.001 with
+    ``lilliefors_p_bound`` true at the table's floor, where the true p is at most that), n, normal;
+    ``definitions``: each condition's target, disturbance and run overrides."""
     _, _, _, summary = load(store_path)
-    return json_safe({"conditions": {c: {k: {f: (p_text(v) if f == "lilliefors_p" else v) for f, v in s.items()
+    return json_safe({"conditions": {c: {k: {f: v for f, v in s.items()
                                            if f in ("mean", "bias_pct", "std_pct", "lilliefors_D", "lilliefors_p",
-                                                    "n", "normal")}
+                                                    "lilliefors_p_bound", "n", "normal")}
                                       for k, s in params.items()}
                                   for c, params in summary["conditions"].items()},
                    "definitions": json_numbers(summary["definitions"])})
@@ -92,11 +93,11 @@ def _csv_text(summary: dict) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["condition", "parameter", "true", "n", "mean", "bias_pct", "std_pct", "lilliefors_D",
-                "lilliefors_p", "normal"])
+                "lilliefors_p", "lilliefors_p_bound", "normal"])
     for c, params in summary["conditions"].items():
         for k, s in params.items():
             w.writerow([c, k, s["true"], s["n"], s["mean"], s["bias_pct"], s["std_pct"], s["lilliefors_D"],
-                        p_text(s["lilliefors_p"]), s["normal"]])
+                        s["lilliefors_p"], s["lilliefors_p_bound"], s["normal"]])
     return buf.getvalue()
 
 
@@ -174,9 +175,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, progress=None) -> 
                                                    seeds_for(config.seed, 0)[0]))
     tick()
 
-    summary_clean = json_safe({**summary, "conditions": {
-        c: {k: {**s, "lilliefors_p": p_text(s["lilliefors_p"])} for k, s in ps.items()}
-        for c, ps in summary["conditions"].items()}})
+    summary_clean = json_safe(summary)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
         tmpd = Path(tmp)
         (tmpd / "figures").mkdir()

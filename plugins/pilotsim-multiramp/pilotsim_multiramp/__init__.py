@@ -11,11 +11,14 @@ from pilotsim.errors import PilotsimError
 from pilotsim.forcing import ForcingContext, ForcingFunctionBase
 from pilotsim.forcing.base import ForcingParams
 
+MAX_DRAWS = 10_000  # random draws allowed per level; see MultiRamp.breakpoints
+
 
 class MultiRampParams(ForcingParams):
     n_levels: int = Field(6, ge=1, le=100, description="number of random levels visited")
     max_amplitude: float = Field(5.0, gt=0, description="deg; levels are uniform in [-max, max]")
-    min_step: float = Field(1.0, ge=0, description="deg; the smallest change between levels")
+    min_step: float = Field(1.0, ge=0, description="deg; the smallest change between levels",
+                            json_schema_extra={"bounds": "< max_amplitude"})
     rate: float = Field(3.0, gt=0, description="deg/s")
     hold: tuple[float, float] = Field((2.0, 6.0), description="s; hold times are uniform in this range")
     seed: int = Field(0, ge=0)
@@ -24,8 +27,12 @@ class MultiRampParams(ForcingParams):
     def _check(self):
         if not (0 <= self.hold[0] <= self.hold[1]):
             raise ValueError("hold must be (low, high) with 0 <= low <= high")
-        if self.min_step >= 2 * self.max_amplitude:
-            raise ValueError("min_step must be smaller than twice max_amplitude")
+        # From level L a draw v ~ U(-A, A) is kept if |v - L| >= min_step. The first level starts from
+        # L = 0, where that chance is 1 - min_step/A (the least over all L): zero unless min_step < A.
+        if self.min_step >= self.max_amplitude:
+            raise ValueError(f"min_step ({self.min_step:g}) must be smaller than max_amplitude "
+                             f"({self.max_amplitude:g}): levels start from 0 and lie in [-max_amplitude, "
+                             "max_amplitude]")
         return self
 
 
@@ -34,14 +41,25 @@ class MultiRamp(ForcingFunctionBase):
     Params: ClassVar[type] = MultiRampParams
 
     def breakpoints(self, context: ForcingContext) -> tuple[np.ndarray, np.ndarray]:
-        """Times (s) and levels (rad) of the piecewise-linear signal, starting and ending at zero."""
+        """Times (s) and levels (rad) of the piecewise-linear signal, starting and ending at zero.
+
+        Each level is drawn uniformly in [-max_amplitude, max_amplitude] until it lies at least
+        ``min_step`` from the previous one; a draw is kept with chance at least
+        q = 1 - min_step/max_amplitude, so ``MAX_DRAWS`` draws fail with chance at most (1 - q)^MAX_DRAWS
+        (below 5e-5 for q >= 0.001); then a one-line error instead of a search without end."""
         p = self.params
         rng = np.random.default_rng(p.seed)
         levels = [0.0]
         while len(levels) <= p.n_levels:
-            v = rng.uniform(-p.max_amplitude, p.max_amplitude)
-            if abs(v - levels[-1]) >= p.min_step:
-                levels.append(v)
+            for _ in range(MAX_DRAWS):
+                v = rng.uniform(-p.max_amplitude, p.max_amplitude)
+                if abs(v - levels[-1]) >= p.min_step:
+                    levels.append(v)
+                    break
+            else:
+                raise PilotsimError(
+                    f"multiramp: no level at least min_step ({p.min_step:g} deg) from {levels[-1]:.3g} deg in "
+                    f"{MAX_DRAWS} draws within max_amplitude ({p.max_amplitude:g} deg); use a smaller min_step")
         levels.append(0.0)
         t = context.window_start + rng.uniform(*p.hold)
         times, values = [t], [0.0]
