@@ -138,3 +138,38 @@ def test_third_party_plugin_package_is_used_like_a_builtin():
     omega = np.array([0.0, 0.5, 3.0])
     numeric = np.array([np.sum(xx * np.exp(-1j * w * tt)) * h for w in omega])
     np.testing.assert_allclose(mr.fourier(omega, CTX), numeric, atol=1e-5 * np.abs(numeric).max())
+
+
+@pytest.mark.parametrize("min_step, max_amplitude", [(6.0, 5.0), (5.0, 5.0), (9.0, 5.0)])
+def test_multiramp_refuses_a_min_step_no_level_can_meet(min_step, max_amplitude):
+    """The first level is drawn from 0 in [-A, A]: |v| >= min_step has chance 1 - min_step/A, none
+    unless min_step < A (the old rule, min_step < 2 A, let this search run for ever)."""
+    pytest.importorskip("pilotsim_multiramp", reason="the example plugin is not installed")
+    with pytest.raises(PilotsimError) as info:
+        create("multiramp", {"min_step": min_step, "max_amplitude": max_amplitude})
+    message = str(info.value)
+    assert "\n" not in message
+    assert f"min_step ({min_step:g}) must be smaller than max_amplitude ({max_amplitude:g})" in message, message
+
+
+def test_multiramp_draws_are_bounded():
+    """min_step just below max_amplitude is valid but a draw from 0 is kept with chance 2e-6: after
+    MAX_DRAWS draws a one-line error, not a search without end; a feasible one gives the same levels."""
+    mod = pytest.importorskip("pilotsim_multiramp", reason="the example plugin is not installed")
+    mr = create("multiramp", {"min_step": 4.99999, "max_amplitude": 5.0, "seed": 0})
+    with pytest.raises(PilotsimError, match=r"^multiramp: no level at least min_step \(4\.99999 deg\) from 0 deg "
+                                            rf"in {mod.MAX_DRAWS} draws"):
+        mr.breakpoints(CTX)
+    times, levels = create("multiramp", {"min_step": 4.0, "seed": 1}).breakpoints(CTX)
+    steps = np.abs(np.diff(np.rad2deg(levels)))
+    assert np.all(steps[steps > 0][:-1] >= 4.0)  # every change but the last (back to 0) is >= min_step
+
+
+def test_plugins_listing_shows_a_bound_on_another_parameter():
+    pytest.importorskip("pilotsim_multiramp", reason="the example plugin is not installed")
+    from pilotsim.forcing.registry import describe_parameters
+    from pilotsim_multiramp import MultiRamp
+
+    rows = {p["name"]: p for p in describe_parameters(MultiRamp)}
+    assert rows["min_step"]["range"] == ">= 0, < max_amplitude"
+    assert rows["max_amplitude"]["range"] == "> 0"
