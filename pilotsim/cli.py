@@ -31,6 +31,31 @@ def _errors(fn):
     return wrapper
 
 
+def _column(table, header: str, justify: str = "right", wrap: bool = False) -> None:
+    """A table column that never cuts a number or a name with an ellipsis: its cells stay on one line
+    (``wrap``: prose, which may wrap at spaces), and anything still too long folds onto the next line.
+    Headers of narrow columns break at an explicit newline."""
+    table.add_column(header, justify=justify, no_wrap=not wrap, overflow="fold")
+
+
+def _print_table(console, table) -> None:
+    """Print ``table`` with every one-line cell whole. rich narrows the prose columns first, but past
+    that it would crop one-line cells (``no_wrap``) silently: where the console is narrower than the
+    table's narrowest whole layout, print at that width instead (a terminal then wraps the lines)."""
+    from rich.cells import cell_len
+    from rich.console import Console
+
+    def least(column) -> int:
+        texts = [str(t) for t in (column.header, *column.cells)]
+        pieces = [ln for t in texts for ln in t.splitlines()] if column.no_wrap else [w for t in texts for w in t.split()]
+        return max(map(cell_len, pieces), default=1)
+
+    need = sum(least(c) for c in table.columns) + 3 * len(table.columns) + 1  # padding and rules
+    if need > console.width:
+        console = Console(width=need)
+    console.print(table)
+
+
 def parse_value(text: str) -> Any:
     """A KEY=VALUE value: JSON where it parses (3, 0.5, [1,2], true), a comma list of those, else text."""
     try:
@@ -140,15 +165,15 @@ def plugins(as_json: bool) -> None:
 
         console = Console()
         for group, rows in listing["plugins"].items():
-            table = Table(title=f"{group}", title_justify="left")
-            for col in ("name", "from", "parameter", "default", "range", "description"):
-                table.add_column(col)
-            for row in rows:
-                for i, cells in enumerate(parameter_rows(row["parameters"])):
-                    first = (row["name"], f"{row['distribution']} {row['version']}") if i == 0 else ("", "")
-                    table.add_row(*first, *cells)
-                table.add_section()
-            console.print(table)
+            console.print(f"[bold]{group}[/bold]")
+            for row in rows:  # a table per plugin: four columns fit 80 characters without cutting a name
+                table = Table(title=f"{row['name']} (from {row['distribution']} {row['version']})",
+                              title_justify="left")
+                for col in ("parameter", "default", "range", "description"):
+                    _column(table, col, "left", wrap=col in ("range", "description"))
+                for cells in parameter_rows(row["parameters"]):
+                    table.add_row(*cells)
+                _print_table(console, table)
         for p in listing["problems"]:
             click.echo(f"problem: {p['group']} plugin {p['name']!r} from {p['distribution']}: {p['reason']}", err=True)
     if listing["problems"]:
@@ -201,13 +226,13 @@ def _print_fit(row: dict) -> None:
     from rich.table import Table
 
     table = Table(title=f"{row['file']}: {row['model']} ({row['estimator']})", title_justify="left")
-    for col in ("parameter", "estimate", "std error (CRB)", "std error (robust)"):
-        table.add_column(col, justify="right" if col != "parameter" else "left")
+    for col in ("parameter", "estimate", "std error\n(CRB)", "std error\n(robust)"):
+        _column(table, col, "right" if col != "parameter" else "left")
     for name, value in row["estimates"].items():
         table.add_row(name, f"{value:.4g}", f"{row['std_errors'][name]:.2g}",
                       f"{row['std_errors_robust'].get(name, float('nan')):.2g}")
     console = Console()
-    console.print(table)
+    _print_table(console, table)
     line = (f"VAF {row['vaf']:.2f} %, cost {row['cost']:.4g}, BIC {row['bic']:.1f}, {row['n_samples']} samples "
             f"at {row['fs']:g} Hz ({row['initial']} initial conditions), {row['n_evaluations']} evaluations, "
             f"{row['seconds']:.2f} s, {'converged' if row['converged'] else 'NOT converged'}")
@@ -316,9 +341,10 @@ def _print_summary(summary: dict) -> None:
 
     from pilotsim.report import describe_forcing, format_p
 
-    table = Table(title="estimates per condition (bias and std in % of the true value)", title_justify="left")
-    for col in ("condition", "parameter", "n", "mean", "bias %", "std %", "D", "p", "normal"):
-        table.add_column(col, justify="left" if col in ("condition", "parameter") else "right")
+    table = Table(title="estimates per condition (bias and std in % of the true value)", title_justify="left",
+                  show_edge=False, pad_edge=False)  # nine columns in 80 characters
+    for col in ("condition", "parameter", "n", "mean", "bias\n%", "std\n%", "D", "p", "normal"):
+        _column(table, col, "left" if col in ("condition", "parameter") else "right")
 
     def f(v, spec):
         return "-" if v is None else format(v, spec)
@@ -329,7 +355,7 @@ def _print_summary(summary: dict) -> None:
                           f(s["lilliefors_D"], ".3f"), format_p(s["lilliefors_p"]),
                           {True: "yes", False: "no", None: "-"}[s["normal"]])
         table.add_section()
-    Console().print(table)
+    _print_table(Console(), table)
     for c, d in summary.get("definitions", {}).items():
         over = ", ".join(f"{k}={v}" for k, v in (d.get("run") or {}).items())
         click.echo(f"{c}: target {describe_forcing(d.get('target'))}, disturbance "
@@ -411,14 +437,14 @@ def _print_diagnosis(d) -> None:
         if fp is not None:
             title += (f"; family-wise p {fp:.3g} " + ("< alpha: something is missing" if fp < d.alpha
                                                      else ">= alpha: nothing significant"))
-        table = Table(title=title, title_justify="left")
-        for col in ("candidate", "statistic", "probes", "p", "p (corrected)", "VAF refitted", "LR p"):
-            table.add_column(col, justify="left" if col == "candidate" else "right")
+        table = Table(title=title, title_justify="left", show_edge=False, pad_edge=False)  # fits 80 characters
+        for col in ("candidate", "statistic", "probes", "p", "p\ncorrected", "VAF\nrefitted", "LR p"):
+            _column(table, col, "left" if col == "candidate" else "right")
         for c in sorted(st["candidates"], key=lambda c: c["p_adjusted"]):
             table.add_row(c["effect"], f"{c['statistic']:.2f}", str(c["probes"]), f"{c['p_value']:.3g}",
                           f"{c['p_adjusted']:.3g}", f"{c['vaf']:.2f}" if c.get("vaf") is not None else "-",
                           f"{c['lr_p']:.3g}" if c.get("lr_p") is not None else "-")
-        console.print(table)
+        _print_table(console, table)
     named = ", ".join(d.named_effects) if d.named_effects else "nothing (no candidate is significant)"
     console.print(f"named: {named}; final model {d.final_model}")
     for v in d.validation or []:
@@ -473,12 +499,13 @@ def _print_frf(r) -> None:
     if not r.channels:
         console.print(f"{r.file}: {r.statement}")
         return
-    table = Table(title=f"{r.file}: {r.model}, {r.segments} segment(s)", title_justify="left")
-    table.add_column("omega rad/s", justify="right")
-    table.add_column("forcing")
+    table = Table(title=f"{r.file}: {r.model}, {r.segments} segment(s)", title_justify="left",
+                  show_edge=False, pad_edge=False)  # two channels (ten columns) in 80 characters
+    _column(table, "omega\nrad/s")
+    _column(table, "by", "left")  # ft or fd: the forcing function this frequency belongs to
     for n in r.channels:
-        for col in (f"|{n}|", "phase deg", "std", "SNR dB"):
-            table.add_column(col, justify="right")
+        for col in (f"|{n}|", "phase\ndeg", "std", "SNR\ndB"):
+            _column(table, col)
     first = next(iter(r.channels.values()))
     for i, w in enumerate(first.omega):
         cells = []
@@ -486,7 +513,7 @@ def _print_frf(r) -> None:
             h = complex(c.re[i], c.im[i])
             cells += [f"{abs(h):.4g}", f"{np.degrees(np.angle(h)):.1f}", f"{c.std[i]:.2g}", f"{c.snr_db[i]:.1f}"]
         table.add_row(f"{w:.3f}", first.forcing[i], *cells)
-    console.print(table)
+    _print_table(console, table)
     for key, m in r.margins.items():
         if m is not None:
             console.print(f"{key}: crossover {m.crossover_frequency or float('nan'):.3g} rad/s, phase margin "

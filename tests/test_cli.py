@@ -182,3 +182,69 @@ def test_readme_documents_every_command(runner):
     documented = set(re.findall(r"^\| `pilotsim (\w+)`", readme, re.M))
     listed = set(cli.commands)
     assert documented == listed, (documented, listed)
+
+
+# -- tables at 80 columns (piped output or an 80-column terminal) ---------------------------------
+def _whole(token: str, text: str) -> bool:
+    import re
+
+    return re.search(rf"(?<![\w.\-]){re.escape(token)}(?![\w.])", text) is not None
+
+
+def _assert_fits_80(result, tokens) -> None:
+    assert result.exit_code in (0, 1), result.output
+    out = result.stdout
+    assert "…" not in out, out
+    assert max(len(line.rstrip()) for line in out.splitlines()) <= 80, out
+    cut = [t for t in tokens if not _whole(t, out)]
+    assert not cut, (cut, out)
+
+
+@pytest.fixture
+def narrow():
+    return CliRunner(env={"COLUMNS": "80"})
+
+
+def test_frf_table_keeps_every_number_at_80_columns(narrow, two_runs):
+    data = str(two_runs / "r1.csv")
+    js = json.loads(narrow.invoke(cli, ["frf", data, "--json"]).stdout)
+    tokens = []
+    for ch in js["channels"].values():
+        for w, re_, im in zip(ch["omega"], ch["re"], ch["im"]):
+            tokens += [f"{w:.3f}", f"{abs(complex(re_, im)):.4g}", f"{math.degrees(math.atan2(im, re_)):.1f}"]
+    assert len(tokens) == 120  # two channels (H_pv, H_pm) at 20 frequencies, three numbers each
+    _assert_fits_80(narrow.invoke(cli, ["frf", data]), tokens)
+
+
+def test_report_table_keeps_every_name_and_p_at_80_columns(narrow):
+    from pathlib import Path
+
+    store = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    result = narrow.invoke(cli, ["report", str(store)])
+    assert result.stdout.count("<= 0.001") == 15, result.stdout  # one line each, never wrapped
+    _assert_fits_80(result, ["condition", "parameter", "omega_nm", "zeta_nm", "R10.0", "Rinf", "normal"])
+
+
+def test_plugins_and_diagnose_tables_keep_names_at_80_columns(narrow, two_runs):
+    _assert_fits_80(narrow.invoke(cli, ["plugins"]), ["max_amplitude", "min_step", "< max_amplitude",
+                                                      "pilotsim-multiramp", "control_saturation", "u_max"])
+    result = narrow.invoke(cli, ["diagnose", str(two_runs / "r1.csv"), "--effects", "dead_band,control_saturation"])
+    _assert_fits_80(result, ["dead_band", "control_saturation"])
+    _assert_fits_80(narrow.invoke(cli, ["identify", str(two_runs / "r1.csv")]), ["omega_nm", "zeta_nm"])
+
+
+def test_a_table_too_wide_for_the_console_is_printed_wider_not_cropped(capsys):
+    """rich crops a one-line (no_wrap) cell silently once the prose columns cannot shrink further:
+    _print_table then prints at the width the whole cells need."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from pilotsim.cli import _column, _print_table
+
+    table = Table()
+    for col in ("name", "value", "note"):
+        _column(table, col, wrap=col == "note")
+    table.add_row("a_rather_long_effect_name", "123456.789012", "prose that may wrap at its spaces")
+    _print_table(Console(width=30), table)
+    out = capsys.readouterr().out
+    assert "a_rather_long_effect_name" in out and "123456.789012" in out and "…" not in out, out
