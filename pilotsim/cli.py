@@ -475,6 +475,8 @@ def frf(data, model, fits, do_identify, group, average, periods, window, control
 
     if fits and do_identify:
         raise click.UsageError("use --fit or --identify, not both")
+    if periods is not None and periods < 1:
+        raise click.UsageError(f"--periods must be at least 1, got {periods}")
     results = frf_files(data, model, fits, do_identify, group, average, window, periods, controlled_element,
                         stick_gain)
     if out_dir:

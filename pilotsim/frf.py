@@ -192,9 +192,11 @@ def find_lines(rec: DataRecord, nw: int, periods: int | None, label: str) -> Lin
     whole = max(d for d in range(1, g + 1) if g % d == 0 and nw % d == 0)
     if periods is None:
         periods = whole
-    elif periods < 1 or whole % periods:
+    elif periods < 1:
+        raise PilotsimError(f"{label}: periods must be at least 1, got {periods}")
+    elif whole % periods:
         raise PilotsimError(f"{label}: the window holds {whole} whole period(s) of its forcing functions; "
-                            f"averaging over {periods} period(s) needs {periods}")
+                            f"the periods averaged must divide {whole}, got {periods}")
     bins = np.concatenate([v // periods for v in per.values()])
     forcing = np.concatenate([[k] * v.size for k, v in per.items()])
     order = np.argsort(bins)

@@ -171,6 +171,8 @@ def test_periods_are_averaged_with_their_spread():
     assert c["std_spread"] is not None and np.all(np.array(c["std"]) == np.array(c["std_spread"]))
     with pytest.raises(PilotsimError, match="holds 2 whole period"):
         estimate([rec], m, periods=4)
+    with pytest.raises(PilotsimError, match="periods must be at least 1, got 0"):
+        estimate([rec], m, periods=0)
 
 
 def test_ramp_target_cannot_separate_two_channels_but_one_channel_uses_the_disturbance():
@@ -244,7 +246,7 @@ def _record_without_lines(tmp_path):
     return write_record(rec, tmp_path / "nolines.csv")
 
 
-@pytest.mark.parametrize("case", ["no lines", "periods", "fit model", "fit file", "group"])
+@pytest.mark.parametrize("case", ["no lines", "periods", "periods 0", "periods -3", "fit model", "fit file", "group"])
 def test_cli_bad_input(runner, tmp_path, ms_file, case):
     out = tmp_path / "out"
     fits = tmp_path / "fits.jsonl"
@@ -252,7 +254,11 @@ def test_cli_bad_input(runner, tmp_path, ms_file, case):
     if case == "no lines":
         args, msg = [str(_record_without_lines(tmp_path))], "no excited frequencies"
     elif case == "periods":
-        args, msg = [str(ms_file), "--periods", "2"], "holds 1 whole period"
+        args, msg = [str(ms_file), "--periods", "2"], "holds 1 whole period(s) of its forcing functions; the " \
+                                                      "periods averaged must divide 1, got 2"
+    elif case.startswith("periods "):
+        n = case.split()[1]
+        args, msg = [str(ms_file), "--periods", n], f"--periods must be at least 1, got {n}"
     elif case == "fit model":
         fits.write_text(json.dumps(row) + "\n")
         args, msg = [str(ms_file), "--model", "pool2011", "--fit", str(fits)], "not 'pool2011'"
