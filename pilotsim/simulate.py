@@ -94,6 +94,9 @@ def simulate_loop(model: PilotModel, theta: np.ndarray, ce: ControlledElement, s
     if remnant_ratio > 0:
         if noise is None:
             raise PilotsimError("a remnant ratio > 0 needs a noise sequence")
+        # the remnant is scaled to var(u); with no u to scale to, K_n = 0 would be reported as the ratio
+        check_excited(u_det[-window_samples:], f"nothing to simulate (a remnant ratio of {remnant_ratio:g} "
+                                               "needs var(u) > 0; zero target and disturbance?)")
         s = 1j * omega
         N1 = np.fft.rfft(noise, nfft) / (1 + remnant_time_constant * s) ** REMNANT_ORDER
         n1 = np.fft.irfft(N1, nfft)[:n]
@@ -105,6 +108,14 @@ def simulate_loop(model: PilotModel, theta: np.ndarray, ce: ControlledElement, s
         x = x_det + gain * x_n1
     t = np.arange(n) / fs
     return LoopResult(t, ft, fd, ft - x, x, u, n_sig, gain)
+
+
+def check_excited(u_det: np.ndarray, consequence: str = "no parameter can be identified") -> None:
+    """Refuse a loop that the forcing functions do not excite: the pilot's noise-free output ``u_det``
+    (over the measurement window) is constant. A one-line error ending in ``consequence``."""
+    if not float(np.var(u_det)) > 0:
+        raise PilotsimError("the forcing functions do not excite the loop (the pilot's noise-free output is zero): "
+                            + consequence)
 
 
 def _remnant_gain(ud: np.ndarray, un1: np.ndarray, n1: np.ndarray, r: float) -> float:
@@ -197,6 +208,8 @@ def simulate(config: RunConfig) -> DataRecord:
     res = simulate_loop(linear, theta, ce, config.stick_gain, ft, fd, config.fs, noise,
                         config.remnant_ratio, nw, config.remnant_time_constant,
                         ft_spectrum=analytic_spectrum(target, ctx))
+    if config.remnant_ratio == 0:  # (with a remnant, simulate_loop has refused already)
+        check_excited(res.u[-nw:], "nothing to simulate (zero target and disturbance?)")
     x, e, u = res.x, res.e, res.u
     if not model.is_linear:
         from pilotsim.nonlinear import OVERSAMPLE, simulate_blocks

@@ -248,3 +248,47 @@ def test_a_table_too_wide_for_the_console_is_printed_wider_not_cropped(capsys):
     _print_table(Console(width=30), table)
     out = capsys.readouterr().out
     assert "a_rather_long_effect_name" in out and "123456.789012" in out and "…" not in out, out
+
+
+# -- zero-signal input --------------------------------------------------------------------------------
+@pytest.mark.parametrize("ratio", ["0.2", "0"])
+def test_simulate_refuses_a_loop_the_forcing_does_not_excite(runner, tmp_path, ratio):
+    """Zero target and zero disturbance: no u to scale the remnant to (it reported K_n = 0 as the
+    ratio 0.2) and nothing else to record; refused in design's words, no file left."""
+    out = tmp_path / "z.csv"
+    result = runner.invoke(cli, ["simulate", "--target", "zero", "--disturbance", "zero", "--remnant-ratio", ratio,
+                                 "-o", str(out)])
+    assert_one_error(result, "the forcing functions do not excite the loop")
+    assert "nothing to simulate" in result.output and not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def zero_record(two_runs):
+    from pilotsim.io import write_record
+
+    rec = read_record(two_runs / "r1.csv")
+    zero = np.zeros(rec.n)
+    return write_record(rec.model_copy(update={k: zero for k in ("ft", "fd", "e", "x", "u")}),
+                        two_runs / "z.csv")
+
+
+@pytest.mark.parametrize("command", ["identify", "diagnose"])
+def test_a_record_without_excitation_is_refused_naming_the_file(runner, zero_record, command):
+    result = runner.invoke(cli, [command, str(zero_record)])
+    assert_one_error(result, f"{zero_record}: the record's e and x carry no signal in the measurement window "
+                             "(zero target and disturbance?): nothing to identify")
+
+
+def test_check_excitation_looks_at_the_window_and_at_u(two_runs):
+    from pilotsim.errors import PilotsimError
+    from pilotsim.identify import check_excitation
+
+    rec = read_record(two_runs / "r1.csv")
+    check_excitation(rec, ["e", "x"])  # a normal run passes
+    nw = rec.window_samples()
+    e = rec.e.copy()
+    e[-nw:] = 0.25  # a signal before the window only, constant in it
+    with pytest.raises(PilotsimError, match=r"^run: the record's e carries no signal"):
+        check_excitation(rec.model_copy(update={"e": e}), ["e"], label="run")
+    with pytest.raises(PilotsimError, match=r"^the record's u carries no signal"):
+        check_excitation(rec.model_copy(update={"u": np.zeros(rec.n)}), ["e", "x"])

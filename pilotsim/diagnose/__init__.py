@@ -37,7 +37,7 @@ from pilotsim.errors import PilotsimError
 from pilotsim.identify import result_for
 from pilotsim.identify.blas import one_blas_thread
 from pilotsim.identify.fast import DECIMATE, SHORT_NFEV, batch_levenberg_marquardt, fit_fast, refine
-from pilotsim.identify.problem import Problem
+from pilotsim.identify.problem import Problem, check_excitation
 from pilotsim.models import PilotModel, get_model
 from pilotsim.plant import parse_controlled_element
 from pilotsim.records import DataRecord, Experiment, FitResult
@@ -218,6 +218,8 @@ def diagnose(record: DataRecord, base_model: str | PilotModel = "pool2011", effe
     model = get_model(base_model) if isinstance(base_model, str) else base_model
     for name in effects or []:
         get_effect(name)  # unknown names fail before any fitting
+    if all(record.has(k) for k in model.inputs + ["u"]):  # else the fit names the missing signals
+        check_excitation(record, model.inputs, window, file)
     current = fit(model, record, window, [], seed, initial)
     ctx = context_for(record, controlled_element, stick_gain, current.problem)
     named: list[str] = []

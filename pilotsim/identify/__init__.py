@@ -13,7 +13,7 @@ import numpy as np
 
 from pilotsim.errors import PilotsimError
 from pilotsim.identify.blas import one_blas_thread
-from pilotsim.identify.problem import Problem
+from pilotsim.identify.problem import Problem, check_excitation
 from pilotsim.models import PilotModel, get_model
 from pilotsim.records import DataRecord, FitResult
 
@@ -71,7 +71,10 @@ def identify_file(path, model: str = "pool2011", estimator: str = "fast", window
     from pilotsim.io import read_record
 
     record = read_record(path, group=group)
-    fit = identify(record, model, estimator, window, seed, initial)
+    pm = get_model(model) if isinstance(model, str) else model
+    if all(record.has(k) for k in pm.inputs + ["u"]):  # else identify names the missing signals
+        check_excitation(record, pm.inputs, window, str(path))
+    fit = identify(record, pm, estimator, window, seed, initial)
     row = {"file": str(path), **fit.model_dump()}
     if validate is not None:
         other = read_record(validate, group=validate_group)
@@ -79,4 +82,4 @@ def identify_file(path, model: str = "pool2011", estimator: str = "fast", window
     return row
 
 
-__all__ = ["ESTIMATORS", "Problem", "evaluate", "identify", "identify_file"]
+__all__ = ["ESTIMATORS", "Problem", "check_excitation", "evaluate", "identify", "identify_file"]

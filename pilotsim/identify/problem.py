@@ -31,6 +31,25 @@ SEARCH_MEMORY = 20.0  # s of impulse response a shortened search problem keeps e
 _CHUNK_BINS = 16384  # population rows x frequency bins evaluated together (keeps the working set in cache)
 
 
+def check_excitation(record: DataRecord, inputs: list[str], window: float | None = None, label: str = "") -> None:
+    """Refuse a record with nothing to identify: the model's inputs (``e``, ``x``, ...) or ``u``
+    constant over the measurement window, as a run with zero target and disturbance gives (the
+    fit's Jacobian is then singular). ``label`` (the file) starts the one-line error."""
+    nw = record.window_samples(window)
+
+    def flat(name: str) -> bool:
+        a = np.asarray(record.signal(name), float)[-nw:]
+        return bool(np.all(np.isfinite(a))) and float(np.ptp(a)) == 0.0
+
+    where = f"{label}: " if label else ""
+    if inputs and all(flat(k) for k in inputs):
+        verb = "carries" if len(inputs) == 1 else "carry"
+        raise PilotsimError(f"{where}the record's {' and '.join(inputs)} {verb} no signal in the measurement window "
+                            "(zero target and disturbance?): nothing to identify")
+    if flat("u"):
+        raise PilotsimError(f"{where}the record's u carries no signal in the measurement window: nothing to identify")
+
+
 class Problem:
     """Precomputed spectra of one record's inputs, for fast repeated evaluation of a model."""
 
@@ -40,6 +59,7 @@ class Problem:
         if missing:
             have = ", ".join(k for k in ("ft", "fd", "e", "x", "u") if record.has(k))
             raise PilotsimError(f"model {model.name!r} needs signal(s) {', '.join(missing)}; the data have {have}")
+        check_excitation(record, model.inputs, window)
         if initial not in ("auto", "zero", "periodic"):
             raise PilotsimError(f"initial must be auto, zero or periodic, not {initial!r}")
         self.model = model
