@@ -173,10 +173,9 @@ def moments(run, model=None) -> Moments:
                         ft_spectrum=analytic_spectrum(target, ctx))
     ud = det.u[-nw:]
     vd = float(np.var(ud))
-    if not vd > 0:
-        from pilotsim.simulate import NOT_EXCITED
+    from pilotsim.simulate import check_excited
 
-        raise PilotsimError(NOT_EXCITED)
+    check_excited(ud)
 
     # Remnant: per unit-variance white sample, as simulate draws it.
     nfft = fft_length(n)

@@ -182,3 +182,113 @@ def test_readme_documents_every_command(runner):
     documented = set(re.findall(r"^\| `pilotsim (\w+)`", readme, re.M))
     listed = set(cli.commands)
     assert documented == listed, (documented, listed)
+
+
+# -- tables at 80 columns (piped output or an 80-column terminal) ---------------------------------
+def _whole(token: str, text: str) -> bool:
+    import re
+
+    return re.search(rf"(?<![\w.\-]){re.escape(token)}(?![\w.])", text) is not None
+
+
+def _assert_fits_80(result, tokens) -> None:
+    assert result.exit_code in (0, 1), result.output
+    out = result.stdout
+    assert "…" not in out, out
+    assert max(len(line.rstrip()) for line in out.splitlines()) <= 80, out
+    cut = [t for t in tokens if not _whole(t, out)]
+    assert not cut, (cut, out)
+
+
+@pytest.fixture
+def narrow():
+    return CliRunner(env={"COLUMNS": "80"})
+
+
+def test_frf_table_keeps_every_number_at_80_columns(narrow, two_runs):
+    data = str(two_runs / "r1.csv")
+    js = json.loads(narrow.invoke(cli, ["frf", data, "--json"]).stdout)
+    tokens = []
+    for ch in js["channels"].values():
+        for w, re_, im in zip(ch["omega"], ch["re"], ch["im"]):
+            tokens += [f"{w:.3f}", f"{abs(complex(re_, im)):.4g}", f"{math.degrees(math.atan2(im, re_)):.1f}"]
+    assert len(tokens) == 120  # two channels (H_pv, H_pm) at 20 frequencies, three numbers each
+    _assert_fits_80(narrow.invoke(cli, ["frf", data]), tokens)
+
+
+def test_report_table_keeps_every_name_and_p_at_80_columns(narrow):
+    from pathlib import Path
+
+    store = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    result = narrow.invoke(cli, ["report", str(store)])
+    assert result.stdout.count("<= 0.001") == 15, result.stdout  # one line each, never wrapped
+    _assert_fits_80(result, ["condition", "parameter", "omega_nm", "zeta_nm", "R10.0", "Rinf", "normal"])
+
+
+def test_plugins_and_diagnose_tables_keep_names_at_80_columns(narrow, two_runs):
+    _assert_fits_80(narrow.invoke(cli, ["plugins"]), ["max_amplitude", "min_step", "< max_amplitude",
+                                                      "pilotsim-multiramp", "control_saturation", "u_max"])
+    result = narrow.invoke(cli, ["diagnose", str(two_runs / "r1.csv"), "--effects", "dead_band,control_saturation"])
+    _assert_fits_80(result, ["dead_band", "control_saturation"])
+    _assert_fits_80(narrow.invoke(cli, ["identify", str(two_runs / "r1.csv")]), ["omega_nm", "zeta_nm"])
+
+
+def test_a_table_too_wide_for_the_console_is_printed_wider_not_cropped(capsys):
+    """rich crops a one-line (no_wrap) cell silently once the prose columns cannot shrink further:
+    _print_table then prints at the width the whole cells need."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from pilotsim.cli import _column, _print_table
+
+    table = Table()
+    for col in ("name", "value", "note"):
+        _column(table, col, wrap=col == "note")
+    table.add_row("a_rather_long_effect_name", "123456.789012", "prose that may wrap at its spaces")
+    _print_table(Console(width=30), table)
+    out = capsys.readouterr().out
+    assert "a_rather_long_effect_name" in out and "123456.789012" in out and "…" not in out, out
+
+
+# -- zero-signal input --------------------------------------------------------------------------------
+@pytest.mark.parametrize("ratio", ["0.2", "0"])
+def test_simulate_refuses_a_loop_the_forcing_does_not_excite(runner, tmp_path, ratio):
+    """Zero target and zero disturbance: no u to scale the remnant to (it reported K_n = 0 as the
+    ratio 0.2) and nothing else to record; refused in design's words, no file left."""
+    out = tmp_path / "z.csv"
+    result = runner.invoke(cli, ["simulate", "--target", "zero", "--disturbance", "zero", "--remnant-ratio", ratio,
+                                 "-o", str(out)])
+    assert_one_error(result, "the forcing functions do not excite the loop")
+    assert "nothing to simulate" in result.output and not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def zero_record(two_runs):
+    from pilotsim.io import write_record
+
+    rec = read_record(two_runs / "r1.csv")
+    zero = np.zeros(rec.n)
+    return write_record(rec.model_copy(update={k: zero for k in ("ft", "fd", "e", "x", "u")}),
+                        two_runs / "z.csv")
+
+
+@pytest.mark.parametrize("command", ["identify", "diagnose"])
+def test_a_record_without_excitation_is_refused_naming_the_file(runner, zero_record, command):
+    result = runner.invoke(cli, [command, str(zero_record)])
+    assert_one_error(result, f"{zero_record}: the record's e and x carry no signal in the measurement window "
+                             "(zero target and disturbance?): nothing to identify")
+
+
+def test_check_excitation_looks_at_the_window_and_at_u(two_runs):
+    from pilotsim.errors import PilotsimError
+    from pilotsim.identify import check_excitation
+
+    rec = read_record(two_runs / "r1.csv")
+    check_excitation(rec, ["e", "x"])  # a normal run passes
+    nw = rec.window_samples()
+    e = rec.e.copy()
+    e[-nw:] = 0.25  # a signal before the window only, constant in it
+    with pytest.raises(PilotsimError, match=r"^run: the record's e carries no signal"):
+        check_excitation(rec.model_copy(update={"e": e}), ["e"], label="run")
+    with pytest.raises(PilotsimError, match=r"^the record's u carries no signal"):
+        check_excitation(rec.model_copy(update={"u": np.zeros(rec.n)}), ["e", "x"])

@@ -180,7 +180,7 @@ def test_design_and_sweep_give_the_same_excitation_message():
     for fn in (predict_run, check_run):
         with pytest.raises(PilotsimError) as err:
             fn(run)
-        assert str(err.value) == NOT_EXCITED
+        assert str(err.value) == f"{NOT_EXCITED}: no parameter can be identified"
 
 
 def test_a_store_that_gets_no_row_is_removed_and_one_with_rows_kept(monkeypatch, tmp_path):
