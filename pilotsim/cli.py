@@ -493,6 +493,10 @@ def frf(data, model, fits, do_identify, group, average, periods, window, control
         raise click.UsageError("use --fit or --identify, not both")
     if periods is not None and periods < 1:
         raise click.UsageError(f"--periods must be at least 1, got {periods}")
+    if out_dir:
+        from pilotsim.io import check_writable
+
+        check_writable(out_dir, directory=True)  # before the work, not after it
     results = frf_files(data, model, fits, do_identify, group, average, window, periods, controlled_element,
                         stick_gain)
     if out_dir:

@@ -111,6 +111,7 @@ def _refuse_work(monkeypatch):
         raise AssertionError("long work started before the output path was checked")
 
     import pilotsim.diagnose
+    import pilotsim.frf
     import pilotsim.identify
     import pilotsim.report
     import pilotsim.simulate
@@ -120,6 +121,7 @@ def _refuse_work(monkeypatch):
     monkeypatch.setattr(pilotsim.diagnose, "diagnose", never)
     monkeypatch.setattr(pilotsim.report, "write_report", never)
     monkeypatch.setattr(pilotsim.report, "summary_json", never)
+    monkeypatch.setattr(pilotsim.frf, "frf_files", never)
 
 
 OUTPUTS = [  # (command, output name under a base: "/proc" or the regular file "afile")
@@ -128,6 +130,7 @@ OUTPUTS = [  # (command, output name under a base: "/proc" or the regular file "
     (["identify", "{run}"], "page"),
     (["report", "{store}", "--json"], "rep"),
     (["diagnose", "{run}"], "dd"),
+    (["frf", "{run}"], "bode"),
 ]
 
 
