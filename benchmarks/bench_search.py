@@ -1,5 +1,5 @@
 """How often the ``fast`` estimator's global search misses the best basin, on the paper study's
-records (``examples/paper-study.sqlite``: the same seeds, so the same simulated data).
+records (``examples/reference/paper-study-2026-12-14.sqlite``: the same seeds, so the same simulated data).
 
 For each record: the fast fit's cost against (a) the reference store's cost (the issue-12 target:
 equal or lower within 1e-6 relative for every non-NO identification) and (b) the cost a local solve
@@ -26,7 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--conditions", default="MS,R0.5,R1.0,R3.0,R10.0,Rinf")
     ap.add_argument("--realizations", type=int, default=100)
-    ap.add_argument("--reference", default=str(ROOT / "examples" / "paper-study.sqlite"))
+    ap.add_argument("--reference", default=str(ROOT / "examples" / "reference" / "paper-study-2026-12-14.sqlite"))
     args = ap.parse_args()
     from threadpoolctl import threadpool_limits
 

@@ -2,7 +2,7 @@
 time per level, Gauss-Newton (``newton=False``, the solve before the exact Hessian) against the
 exact-Hessian solve, and with fewer intermediate levels (fs/8 -> full rate directly, ...).
 
-Records: the paper study's conditions and seeds (``examples/paper-study.sqlite``'s configuration),
+Records: the paper study's conditions and seeds (``examples/reference/paper-study-2026-12-14.sqlite``'s configuration),
 the first ``--realizations`` of each. The global search (``fast.search``: screening + batched
 Levenberg-Marquardt on the shortened problem at fs/8, as ``fit_fast`` runs it) is run once per
 record; every variant starts its chain of solves from that search's best point (the close-basin
@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--realizations", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--variants", default=",".join(VARIANTS))
-    ap.add_argument("--reference", default=str(ROOT / "examples" / "paper-study.sqlite"))
+    ap.add_argument("--reference", default=str(ROOT / "examples" / "reference" / "paper-study-2026-12-14.sqlite"))
     args = ap.parse_args()
     from threadpoolctl import threadpool_limits
 

@@ -1,6 +1,6 @@
 """The paper's full study (README main command: 7 conditions x 100 realizations, default estimator)
 end to end, as a whole process: wall time, peak memory, and whether every identification reached
-the same optimum as the reference store ``examples/paper-study.sqlite``.
+the same optimum as the reference store ``examples/reference/paper-study-2026-12-14.sqlite``.
 
 Targets (issue 12, 2-core machine): at most 30 s wall with the default workers, peak memory at most
 1 GB (parent + workers), and for every non-NO identification a cost equal to or lower than the
@@ -25,7 +25,7 @@ from pathlib import Path
 from pilotsim.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = ROOT / "examples" / "paper-study.sqlite"
+REFERENCE = ROOT / "examples" / "reference" / "paper-study-2026-12-14.sqlite"
 REL = 1e-6  # same optimum: cost at most this much (relative) above the reference's
 
 CHILD = r"""

@@ -289,7 +289,8 @@ PAPER_STUDY_HARD = [("R0.5", 25), ("R0.5", 31), ("R0.5", 96), ("R1.0", 31)]
 
 @pytest.mark.parametrize("condition, realization", PAPER_STUDY_HARD)
 def test_fast_search_finds_the_best_basin_on_hard_paper_study_records(condition, realization):
-    """Records of the paper study (examples/paper-study.sqlite; same seeds, same data) on which the
+    """Records of the paper study (examples/reference/paper-study-2026-12-14.sqlite, the study as that
+    day's estimator ran it; same seeds, same data) on which the
     estimator before 2026-12-15 (8 starts x 12 steps) stopped in a worse basin: a second tau_m
     basin or K_pm = 0, 0.3-3 % above the cost of a solve started at the true parameters (R0.5 25:
     the stored fit itself is below that). Independent truth: the truth-started solve and the
@@ -301,7 +302,7 @@ def test_fast_search_finds_the_best_basin_on_hard_paper_study_records(condition,
     from pilotsim.store import Store
     from pilotsim.sweep import SweepConfig, seeds_for
 
-    with Store.open(Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite") as st:
+    with Store.open(Path(__file__).resolve().parents[1] / "examples" / "reference" / "paper-study-2026-12-14.sqlite") as st:
         config = SweepConfig.from_store(st.meta("config"))
         stored = {(r["condition"], r["realization"]): r["cost"] for r in st.rows()}[(condition, realization)]
     run = config.check()[condition]

@@ -354,7 +354,7 @@ def test_store_columns_follow_fitresult(tmp_path):
 def test_old_schema_store_is_still_read():
     from pilotsim.report import summary_json
 
-    example = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    example = Path(__file__).resolve().parents[1] / "examples" / "reference" / "paper-study-2026-12-14.sqlite"
     js = summary_json(example)
     assert list(js["conditions"]) == ["NO", "MS", "R0.5", "R1.0", "R3.0", "R10.0", "Rinf"]
     assert js["definitions"]["R3.0"]["target"] == {"name": "ramp", "params": {"rate": 3.0}}
