@@ -220,8 +220,12 @@ def test_report_table_keeps_every_name_and_p_at_80_columns(narrow):
     from pathlib import Path
 
     store = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+    from pilotsim.report import summary_json
+
+    bounds = sum(bool(s["lilliefors_p_bound"]) for c in summary_json(store)["conditions"].values()
+                 for s in c.values())
     result = narrow.invoke(cli, ["report", str(store)])
-    assert result.stdout.count("<= 0.001") == 15, result.stdout  # one line each, never wrapped
+    assert bounds > 0 and result.stdout.count("<= 0.001") == bounds, result.stdout  # one line each, never wrapped
     _assert_fits_80(result, ["condition", "parameter", "omega_nm", "zeta_nm", "R10.0", "Rinf", "normal"])
 
 

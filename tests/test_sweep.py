@@ -396,3 +396,20 @@ def test_summary_files_hold_numbers_in_lilliefors_p():
     assert len(table) == len(rows)
     assert all(float(r["lilliefors_p"]) > 0 for r in table)  # every cell parses as a number
     assert sum(r["lilliefors_p_bound"] == "True" for r in table) == len(bounds)
+
+
+def test_every_example_store_the_docs_name_is_in_the_repository():
+    """The docs and README point users at example stores: each one they name must be tracked by git
+    (``*.sqlite`` is ignored elsewhere), or a fresh clone lacks it."""
+    import re
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        tracked = set(subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                                     check=True).stdout.split())
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    texts = [root / "README.md", root / "examples" / "README.md", *sorted((root / "docs").glob("*.md"))]
+    named = {m for t in texts for m in re.findall(r"examples/[\w./-]+\.sqlite", t.read_text())}
+    assert named and not sorted(named - tracked), sorted(named - tracked)
