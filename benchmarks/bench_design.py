@@ -44,8 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pilotsim.design import COMPARE_FACTOR as FACTOR
+
 CONDITIONS = ["MS", "R3.0", "R10.0", "Rinf"]
-FACTOR = 1.25
 
 
 def main() -> int:
@@ -86,6 +87,7 @@ def main() -> int:
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
 
     from pilotsim.design import compare_with_store, design_conditions, predict_run
+    from pilotsim.sweep import stored_config
     from pilotsim.sweep import SweepConfig, run_sweep
 
     if args.subsample:
@@ -104,7 +106,8 @@ def main() -> int:
         run_sweep(config, store, workers=args.workers or None)
         print(f"Monte Carlo: fresh sweep of {', '.join(conditions)} x {args.realizations}, seed {args.seed}, "
               f"{time.perf_counter() - t0:.1f} s")
-    design = design_conditions(config)
+    # the store's own run settings (model, parameters, remnant, timing), as `pilotsim design --compare` uses them
+    design = design_conditions(stored_config(store) if args.store else config, conditions)
     comparison = compare_with_store(design, store)
     from pilotsim.stats import lilliefors, p_text
     from pilotsim.store import Store
@@ -359,10 +362,10 @@ def subsample(store: Path, conditions: list[str], m: int, draws: int) -> int:
     """How often an m-record Monte Carlo meets the targets: for the prediction, and for an oracle that
     knows the whole store's sample std and ranking (the best any prediction could do)."""
     from pilotsim.design import design_conditions
+    from pilotsim.sweep import stored_config
     from pilotsim.store import Store
-    from pilotsim.sweep import SweepConfig
 
-    design = design_conditions(SweepConfig(select=conditions))
+    design = design_conditions(stored_config(store), conditions)  # the store's own run settings
     with Store.open(store) as s:
         rows = [r for r in s.rows() if r["condition"] in conditions]
     params = list(design.conditions[conditions[0]].parameters)

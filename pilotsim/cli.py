@@ -263,10 +263,8 @@ def _print_fit(row: dict) -> None:
 @_errors
 def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_path, new, seed, config_file) -> None:
     """Monte-Carlo study: simulate and identify every (condition, realization) into a results store."""
-    from pilotsim.io import check_writable
     from pilotsim.sweep import SweepConfig, SweepInterrupted, parse_ramps, run_sweep
 
-    check_writable(store_path)
     cfg = load_toml(config_file)
     if ramps is not None:
         cfg["ramps"] = parse_ramps(ramps)
@@ -279,8 +277,7 @@ def sweep(ramps, conditions, realizations, estimator, workers, scheduler, store_
             cfg[key] = value
     if workers is not None and workers < 1:
         raise click.UsageError("--workers must be at least 1")
-    config = SweepConfig(**cfg)
-    config.check()  # bad conditions and forcing functions fail here, before anything is written
+    config = SweepConfig(**cfg)  # run_sweep checks the store path and every condition before it writes
     from pilotsim.forcing import discover
 
     discover()  # plugin problems are reported here, once, not by every worker

@@ -146,36 +146,21 @@ class Moments:
 
 def moments(run, model=None) -> Moments:
     """The moments of output error at the true parameters (run.params) for one RunConfig."""
-    from pilotsim.forcing import create
     from pilotsim.identify.problem import Problem
     from pilotsim.models import fft_length, rfft_omega
-    from pilotsim.plant import parse_controlled_element
     from pilotsim.records import DataRecord
-    from pilotsim.simulate import REMNANT_ORDER, analytic_spectrum, build_model, forcing_context, simulate_loop
+    from pilotsim.simulate import REMNANT_ORDER, noise_free_run, prepare_run
 
-    ce = parse_controlled_element(run.controlled_element)
-    model = model or build_model(run, ce)
+    prepared = prepare_run(run)
+    ce, model = prepared.controlled_element, model or prepared.model
     if not model.is_linear:
         raise PilotsimError(f"design needs a linear model; {model.name!r} has a drift or saturation")
     theta = model.vector(run.params)
-    ctx = forcing_context(run, ce)
-    n = int(round(run.duration * run.fs))
-    nw = int(round(run.measurement_window * run.fs))
-    t = np.arange(n) / run.fs
-    target = create(run.target.name, run.target.params)
-    disturbance = create(run.disturbance.name, run.disturbance.params)
-    ft = np.asarray(target.signal(t, ctx), float)
-    fd = np.asarray(disturbance.signal(t, ctx), float)
-    for what, sig in (("target", ft), ("disturbance", fd)):
-        if sig.shape != t.shape or not np.all(np.isfinite(sig)):
-            raise PilotsimError(f"the {what} forcing function returned a signal of the wrong shape or non-finite")
-    det = simulate_loop(model, theta, ce, run.stick_gain, ft, fd, run.fs, None, 0.0, nw,
-                        ft_spectrum=analytic_spectrum(target, ctx))
+    det, nw = noise_free_run(prepared, model)  # refuses forcing functions that do not excite the loop
+    ft, fd = det.ft, det.fd
+    n = ft.size
     ud = det.u[-nw:]
     vd = float(np.var(ud))
-    from pilotsim.simulate import check_excited
-
-    check_excited(ud)
 
     # Remnant: per unit-variance white sample, as simulate draws it.
     nfft = fft_length(n)
@@ -202,10 +187,9 @@ def moments(run, model=None) -> Moments:
     inputs = {"e": -sx * B, "x": sx * B, "ft": np.zeros_like(B)}
 
     # Deterministic part: the exact Jacobian of the noise-free record (zero initial conditions, as simulated).
-    record = DataRecord(t=t, ft=ft, fd=fd, e=det.e, x=det.x, u=det.u, metadata={"measurement_window": nw / run.fs})
+    record = DataRecord(t=det.t, ft=ft, fd=fd, e=det.e, x=det.x, u=det.u, metadata={"measurement_window": nw / run.fs})
     problem = Problem(record, model, initial="zero")
     jd = problem.jacobian(theta)  # (N, p)
-    p = jd.shape[1]
     q_det = _toeplitz_quadratic(jd, run.fs, lambda om: np.abs(
         gain / (1 + run.remnant_time_constant * 1j * om) ** REMNANT_ORDER) ** 2)
     r_det = jd.T @ jd
@@ -523,24 +507,6 @@ def load_design_config(data: dict[str, Any], model: str | None = None,
     return config, design
 
 
-def store_config(store_path):
-    """The sweep configuration (SweepConfig) a results store was run with, as the store saved it."""
-    from pydantic import ValidationError
-
-    from pilotsim.errors import describe_validation_error
-    from pilotsim.store import Store
-    from pilotsim.sweep import SweepConfig
-
-    with Store.open(store_path) as store:
-        saved = store.meta("config")
-    if not isinstance(saved, dict):
-        raise PilotsimError(f"{store_path}: the store holds no sweep configuration")
-    try:
-        return SweepConfig.from_store(saved)
-    except ValidationError as exc:
-        raise PilotsimError(describe_validation_error(exc, f"{store_path}'s configuration")) from None
-
-
 def _run_settings(config) -> dict[str, Any]:
     """The run settings a prediction depends on beyond each condition's own definition (its target,
     disturbance and run overrides are compared per condition): the model's true parameters in full."""
@@ -554,23 +520,15 @@ def _run_settings(config) -> dict[str, Any]:
     return d
 
 
-def run_differences(given, stored) -> list[str]:
-    """Where the run settings of two sweep configs differ, as 'key (STORED there, GIVEN given)' (params by name)."""
-    a, b = _run_settings(given), _run_settings(stored)
-    out = []
+def run_differences(given, stored) -> str | None:
+    """Where the run settings of two sweep configs differ, in one line (``key: STORED there, GIVEN
+    given``; the true parameters by name, compared by value), or None."""
+    from pilotsim.store import describe_difference
 
-    def show(v) -> str:
-        text = repr(v)
-        return text if len(text) <= 40 else text[:37] + "..."
-
-    for k in sorted(set(a) | set(b)):
-        if k == "params" and a.get("model") == b.get("model"):
-            for p in a["params"]:
-                if a["params"][p] != b["params"].get(p):
-                    out.append(f"params.{p} ({b['params'].get(p):g} there, {a['params'][p]:g} given)")
-        elif k != "params" and a.get(k) != b.get(k):
-            out.append(f"{k} ({show(b.get(k))} there, {show(a.get(k))} given)")
-    return out
+    a, b = _run_settings(stored), _run_settings(given)
+    if a.get("model") != b.get("model"):  # other parameters then follow from the model: name only it
+        a, b = {"model": a.get("model")}, {"model": b.get("model")}
+    return None if a == b else describe_difference(a, b, ours_is="given")
 
 
 def compare_with_store(design: Design, store_path) -> dict[str, dict[str, dict[str, float | None]]]:
@@ -697,20 +655,22 @@ def run_design(data: dict[str, Any], names: list[str] | None = None, model: str 
                params: dict[str, float] | None = None, compare: str | None = None) -> dict[str, Any]:
     """``pilotsim design``: {"design": Design, "json": the --json object, "text": the table}.
 
-    With ``compare`` (a store), the prediction uses the store's own run settings (model, parameters,
-    remnant, loop, timing) where no config, model or parameters are given; given ones must equal the
-    store's, else the comparison is refused (it would be of two different experiments).
+    With ``compare`` (a store), the prediction uses the store's own configuration (its conditions and
+    run settings: model, parameters, remnant, loop, timing) unless a config is given; run settings
+    given (config, ``model``, ``params``) must equal the store's, else the comparison is refused (it
+    would be of two different experiments).
     """
+    from pilotsim.sweep import stored_config
+
+    stored = stored_config(compare) if compare else None
+    if stored is not None and not data:  # --model/--param alone apply to the store's configuration and conditions
+        data = stored.model_dump(mode="json", exclude_unset=True)
     config, _ = load_design_config(data, model, params)
-    if compare:
-        stored = store_config(compare)
-        if data or model is not None or params:
-            diff = run_differences(config, stored)
-            if diff:
-                raise PilotsimError(f"{compare} was swept with other run settings, differs in: {'; '.join(diff)} "
-                                    "(leave out --config/--model/--param to predict with the store's own)")
-        else:
-            config = stored
+    if stored is not None:
+        diff = run_differences(config, stored)
+        if diff:
+            raise PilotsimError(f"{compare} was swept with other run settings, differs in: {diff} "
+                                "(leave out --config/--model/--param to predict with the store's own)")
     design = design_conditions(config, names)
     comparison = compare_with_store(design, compare) if compare else None
     return {"design": design, "json": design_json(design, comparison), "text": design_text(design, comparison)}
@@ -1138,9 +1098,12 @@ def _output_config(config, name: str, definition: dict[str, Any], reference: str
 def optimize_text(res: OptimizeResult) -> str:
     """The designed condition against the reference and the start, parameter by parameter."""
     gain = 100 * (1 - res.prediction.mean_rel_std_pct / res.reference_prediction.mean_rel_std_pct)
+    crit = 100 * (1 - res.criterion_value / res.reference_criterion) if res.reference_criterion > 0 else 0.0
     lines = [f"{res.name}: predicted mean relative std {res.prediction.mean_rel_std_pct:.2f} % against "
              f"{res.reference_prediction.mean_rel_std_pct:.2f} % for {res.reference} "
-             f"({abs(gain):.1f} % {'better' if gain >= 0 else 'worse'}); criterion {res.criterion_value:.4g} against {res.reference_criterion:.4g}; "
+             f"({abs(gain):.1f} % {'better' if gain >= 0 else 'worse'}); criterion (what was searched) "
+             f"{res.criterion_value:.4g} against {res.reference_criterion:.4g} "
+             f"({abs(crit):.1f} % {'lower, better' if crit >= 0 else 'higher, worse'}); "
              f"{res.evaluations} designs in {res.seconds:.1f} s" + (" (interrupted: best so far)" if res.interrupted
                                                                      else "")]
     lines.append(f"variances over the window, deg^2: target {res.prediction.target_variance:.4g} "

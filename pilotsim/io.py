@@ -246,7 +246,7 @@ def check_writable(path: str | os.PathLike, directory: bool = False) -> Path:
         try:
             fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=where)
         except OSError as exc:
-            raise PilotsimError(f"{p}: cannot write in folder {where} ({_reason(exc)})") from None
+            raise PilotsimError(f"{p}: folder {where} takes no new files ({_reason(exc)})") from None
         os.close(fd)
         os.unlink(tmp)
     return p
@@ -261,7 +261,7 @@ def atomic_write(path: Path, write) -> None:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
     except OSError as exc:
-        raise PilotsimError(f"{path}: cannot write in folder {path.parent} ({_reason(exc)})") from None
+        raise PilotsimError(f"{path}: folder {path.parent} takes no new files ({_reason(exc)})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             os.fchmod(fh.fileno(), 0o666 & ~_umask())  # mkstemp makes 0600

@@ -252,18 +252,26 @@ def simulate_config(config: RunConfig | dict) -> DataRecord:
     return simulate(prepare_run(config).config)
 
 
+def noise_free_run(run: PreparedRun, model: PilotModel | None = None) -> tuple[LoopResult, int]:
+    """The loop without remnant for a prepared run (``model``: the run's own linear part unless given),
+    and the measurement window's sample count; forcing functions that do not excite the loop are a
+    one-line error (:func:`check_excited`)."""
+    cfg, ctx = run.config, run.context
+    model = model or run.model.linear_part()
+    n = int(round(cfg.duration * cfg.fs))
+    nw = int(round(cfg.measurement_window * cfg.fs))
+    t = np.arange(n) / cfg.fs
+    det = simulate_loop(model, model.vector(cfg.params), run.controlled_element, cfg.stick_gain,
+                        evaluate(run.target, t, ctx), evaluate(run.disturbance, t, ctx), cfg.fs, None, 0.0, nw,
+                        cfg.remnant_time_constant, ft_spectrum=analytic_spectrum(run.target, ctx))
+    check_excited(det.u[-nw:])
+    return det, nw
+
+
 def check_run(config: RunConfig | dict) -> PreparedRun:
     """What :func:`prepare_run` checks, and that the noise-free loop is stable and excited by the
     forcing functions (else no parameter can be identified): what a sweep checks of every condition
     before it creates its store. Cheap: one noise-free run of the linear part, no remnant."""
     run = prepare_run(config)
-    cfg, ctx = run.config, run.context
-    n = int(round(cfg.duration * cfg.fs))
-    nw = int(round(cfg.measurement_window * cfg.fs))
-    t = np.arange(n) / cfg.fs
-    ft = evaluate(run.target, t, ctx)
-    fd = evaluate(run.disturbance, t, ctx)
-    det = simulate_loop(run.model.linear_part(), run.theta, run.controlled_element, cfg.stick_gain, ft, fd, cfg.fs,
-                        None, 0.0, nw, cfg.remnant_time_constant, ft_spectrum=analytic_spectrum(run.target, ctx))
-    check_excited(det.u[-nw:])
+    noise_free_run(run)
     return run

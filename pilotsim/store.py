@@ -53,13 +53,14 @@ def _short_value(value: Any, width: int = 32) -> str:
 _MISSING = object()
 
 
-def describe_difference(theirs: Any, ours: Any, limit: int = 3) -> str:
+def describe_difference(theirs: Any, ours: Any, limit: int = 3, ours_is: str = "now") -> str:
     """Where two definitions (nested dicts) differ, in one short line: ``key: old there, new now``
-    for the first ``limit`` differing leaves (dotted keys), values shortened."""
+    (``ours_is`` names the second side) for the first ``limit`` differing leaves (dotted keys), values
+    shortened; "no difference" if none."""
     a, b = _flat(theirs), _flat(ours)
     keys = [k for k in dict.fromkeys([*a, *b]) if a.get(k, _MISSING) != b.get(k, _MISSING)]
-    parts = [f"{k or 'value'}: {_short_value(a.get(k, _MISSING))} there, {_short_value(b.get(k, _MISSING))} now"
-             for k in keys[:limit]]
+    parts = [f"{k or 'value'}: {_short_value(a.get(k, _MISSING))} there, {_short_value(b.get(k, _MISSING))} "
+             f"{ours_is}" for k in keys[:limit]]
     if len(keys) > limit:
         parts.append(f"and {len(keys) - limit} more")
     return "; ".join(parts) or "no difference"

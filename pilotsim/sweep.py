@@ -459,6 +459,23 @@ def _quiet_client():
             lg.setLevel(level)
 
 
+def stored_config(store_path: str | Path) -> SweepConfig:
+    """The sweep configuration a results store was run with, as the store saved it (one-line errors
+    for a store without one or with one that no longer validates)."""
+    from pydantic import ValidationError
+
+    from pilotsim.errors import describe_validation_error
+
+    with Store.open(store_path) as store:
+        saved = store.meta("config")
+    if not isinstance(saved, dict):
+        raise PilotsimError(f"{store_path}: the store holds no sweep configuration")
+    try:
+        return SweepConfig.from_store(saved)
+    except ValidationError as exc:
+        raise PilotsimError(describe_validation_error(exc, f"{store_path}'s configuration")) from None
+
+
 def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sqlite", workers: int | None = None,
               scheduler: str | None = None, client=None, new: bool = False,
               progress: Progress | None = None) -> SweepSummary:

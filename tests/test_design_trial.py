@@ -50,9 +50,9 @@ SAME = 'model = "visual-lead"\nremnant_time_constant = 0.03\n'
 
 
 @pytest.mark.parametrize("lines, args, named", [
-    (SAME, ["--param", "K_pv=2"], "params.K_pv (1.2 there, 2 given)"),
-    (SAME, ["--model", "pool2011"], "model ('visual-lead' there, 'pool2011' given)"),
-    ('model = "visual-lead"\n', [], "remnant_time_constant (0.03 there, 0.06 given)"),
+    (SAME, ["--param", "K_pv=2"], "params.K_pv: 1.2 there, 2.0 given"),
+    (SAME, ["--model", "pool2011"], 'model: "visual-lead" there, "pool2011" given'),
+    ('model = "visual-lead"\n', [], "remnant_time_constant: 0.03 there, 0.06 given"),
 ])
 def test_compare_refuses_other_run_settings_naming_them(vl_store, tmp_path, lines, args, named):
     """#4: --param/--model/--config other than the store's were compared silently (or crashed)."""
@@ -71,6 +71,23 @@ def test_compare_accepts_given_settings_equal_to_the_stores(vl_store, tmp_path):
     result = CliRunner().invoke(cli, ["design", "--config", str(cfg), "--conditions", "R10.0", "--param",
                                       "K_pv=1.2", "--compare", str(vl_store)])
     assert result.exit_code == 0, result.output
+
+
+def test_compare_with_param_alone_keeps_the_stores_own_conditions(tmp_path):
+    """--param/--model without a config apply to the store's configuration: a condition defined only in
+    the store's sweep config is found (it was "unknown condition X" with --param, found without)."""
+    store = tmp_path / "x.sqlite"
+    conditions = {"X": {"target": {"name": "ramp", "params": {"rate": 5.0}}}}
+    run_sweep(SweepConfig(conditions=conditions, realizations=2, run=RunConfig(**SHORT)), store, workers=1)
+    runner = CliRunner()
+    plain = runner.invoke(cli, ["design", "--compare", str(store), "--conditions", "X", "--json"])
+    same = runner.invoke(cli, ["design", "--compare", str(store), "--conditions", "X", "--param", "K_pv=1.2",
+                               "--json"])
+    assert plain.exit_code == 0 and same.exit_code == 0, (plain.output, same.output)
+    assert json.loads(same.stdout)["conditions"]["X"] == json.loads(plain.stdout)["conditions"]["X"] | {
+        "seconds": json.loads(same.stdout)["conditions"]["X"]["seconds"]}
+    other = runner.invoke(cli, ["design", "--compare", str(store), "--conditions", "X", "--param", "K_pv=2"])
+    assert_one_error(other, "params.K_pv: 1.2 there, 2.0 given")
 
 
 def test_compare_names_conditions_not_in_the_store_and_too_few_fits(vl_store):
@@ -209,21 +226,3 @@ def test_unwritable_output_is_refused_before_the_search(tmp_path, monkeypatch, w
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile", "s.toml"]
     assert list((tmp_path / "adir").iterdir()) == []
 
-
-@pytest.mark.parametrize("where, message", [
-    ("under_a_file", "afile is not a folder"),
-    ("under_a_file_deeper", "afile is not a folder"),
-    ("folder", "is a folder"),
-    ("missing", "does not exist"),
-])
-def test_check_writable_names_the_problem(tmp_path, where, message):
-    from pilotsim.errors import PilotsimError
-    from pilotsim.io import check_writable
-
-    (tmp_path / "afile").write_text("x")
-    path = {"under_a_file": tmp_path / "afile" / "x.toml", "under_a_file_deeper": tmp_path / "afile" / "s" / "x",
-            "folder": tmp_path, "missing": tmp_path / "nope" / "x.toml"}[where]
-    with pytest.raises(PilotsimError, match=message):
-        check_writable(path)
-    check_writable(tmp_path / "fine.toml")
-    assert not (tmp_path / "fine.toml").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["afile"]

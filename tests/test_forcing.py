@@ -163,6 +163,10 @@ def test_multiramp_draws_are_bounded():
     times, levels = create("multiramp", {"min_step": 4.0, "seed": 1}).breakpoints(CTX)
     steps = np.abs(np.diff(np.rad2deg(levels)))
     assert np.all(steps[steps > 0][:-1] >= 4.0)  # every change but the last (back to 0) is >= min_step
+    # the levels visited, as the plugin before the bound drew them (b67d64c; same seed, same draws)
+    visited = [v for i, v in enumerate(np.rad2deg(levels)) if i == 0 or v != np.rad2deg(levels)[i - 1]]
+    np.testing.assert_allclose(visited, [0.0, 4.504637, -3.558404, 4.486494, -1.881685, 3.277026, -0.908009, 0.0],
+                               atol=1e-6)  # printed to 6 decimals
 
 
 def test_plugins_listing_shows_a_bound_on_another_parameter():

@@ -36,7 +36,7 @@ def listing(folder: Path) -> list[str]:
 @pytest.mark.parametrize("directory", [False, True])
 def test_check_writable_refuses_proc(directory):
     target = "/proc/pilotsim-out" + ("" if directory else ".csv")
-    with pytest.raises(PilotsimError, match="cannot write in folder /proc") as err:
+    with pytest.raises(PilotsimError, match="folder /proc takes no new files") as err:
         check_writable(target, directory=directory)
     assert str(err.value).startswith(target) and "\n" not in str(err.value)
 
@@ -47,6 +47,8 @@ def test_check_writable_refuses_a_file_as_folder(tmp_path, afile, directory):
     with pytest.raises(PilotsimError, match=f"{afile} is not a folder") as err:
         check_writable(target, directory=directory)
     assert str(err.value).startswith(str(target))
+    with pytest.raises(PilotsimError, match=f"{afile} is not a folder"):  # deeper: the file is still the cause
+        check_writable(afile / "s" / "x.csv", directory=directory)
     assert listing(tmp_path) == ["afile"] and afile.read_text() == "a regular file\n"
 
 
@@ -77,7 +79,7 @@ def test_atomic_write_turns_oserror_into_one_line_error(tmp_path):
 
 @needs_proc
 def test_atomic_write_into_proc_is_one_line_error():
-    with pytest.raises(PilotsimError, match="/proc/x.json: cannot write in folder /proc"):
+    with pytest.raises(PilotsimError, match="/proc/x.json: folder /proc takes no new files"):
         atomic_write(Path("/proc/x.json"), lambda fh: fh.write(b"{}"))
 
 

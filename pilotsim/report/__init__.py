@@ -39,10 +39,10 @@ def _condition_order(names) -> list[str]:
 def load(store_path: str | Path) -> tuple[Any, list[dict], dict[str, float], dict]:
     """(sweep config, rows, true parameter values, summary) of a store; the summary also holds each
     condition's definition as run (``summary["definitions"]``)."""
-    from pilotsim.sweep import SweepConfig
+    from pilotsim.sweep import stored_config
 
+    config = stored_config(store_path)
     with Store.open(store_path) as store:
-        config = SweepConfig.from_store(store.meta("config"))
         rows = list(store.rows())
         stored = store.definitions()
     if not rows:
