@@ -408,6 +408,10 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
     names = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
     record = read_record(data, group=group)
     other = read_record(validate, group=validate_group) if validate else None
+    if other is not None:  # before the diagnosis, by the file's name
+        from pilotsim.identify import check_excitation
+
+        check_excitation(other, [k for k in ("e", "x") if other.has(k)], None, str(validate))
     from rich.console import Console
 
     with Console(stderr=True).status("fitting the base model") as status:
@@ -564,6 +568,9 @@ def design(conditions, config_file, model, param, compare, as_json, optimize, va
     """Predicted standard deviation of every parameter per condition, without Monte Carlo."""
     from pilotsim.design import run_design, run_optimize
 
+    if optimize and (compare or conditions):
+        raise click.UsageError("--compare and --conditions do not apply to --optimize (it searches from --start "
+                               "against --reference; compare its output with `pilotsim design --config FILE --compare`)")
     if optimize:
         with _progress_bar("designs evaluated") as update:
             result = run_optimize(load_toml(config_file), list(vary), start, reference, focus, name, max_seconds,

@@ -599,10 +599,11 @@ def design_text(design: Design, comparison: dict | None = None) -> str:
     conds = list(design.conditions)
     params = list(next(iter(design.conditions.values())).parameters)
     lines = [f"predicted standard deviation, % of the true value (model {design.model}; output error, closed loop)"]
-    head = f"{'parameter':10s} {'true':>7s} " + " ".join(f"{c:>9s}" for c in conds)
+    w = {c: max(8, len(c)) for c in conds}  # seven paper conditions fit 80 columns
+    head = f"{'parameter':10s} {'true':>6s} " + " ".join(f"{c:>{w[c]}s}" for c in conds)
     lines.append(head)
     for k in params:
-        row = f"{k:10s} {design.conditions[conds[0]].parameters[k].true:7.4g} "
+        row = f"{k:10s} {design.conditions[conds[0]].parameters[k].true:6.4g} "
         cells = []
         for c in conds:
             pc = design.conditions[c]
@@ -610,10 +611,11 @@ def design_text(design: Design, comparison: dict | None = None) -> str:
             cell = f"{v:.1f}" if math.isfinite(v) else "-"
             if not pc.identifiable:
                 cell += "?"
-            cells.append(f"{cell:>9s}")
+            cells.append(f"{cell:>{w[c]}s}")
         lines.append(row + " ".join(cells))
-    lines.append(f"{'mean':10s} {'':7s} " + " ".join(f"{design.conditions[c].mean_rel_std_pct:9.1f}" for c in conds))
-    lines.append(f"{'cond. no.':10s} {'':7s} " + " ".join(f"{design.conditions[c].condition_number:9.3g}"
+    lines.append(f"{'mean':10s} {'':6s} " + " ".join(f"{design.conditions[c].mean_rel_std_pct:{w[c]}.1f}"
+                                                    for c in conds))
+    lines.append(f"{'cond. no.':10s} {'':6s} " + " ".join(f"{design.conditions[c].condition_number:{w[c]}.3g}"
                                                          for c in conds))
     ranked = sorted((c for c in conds if design.conditions[c].identifiable),
                     key=lambda c: design.conditions[c].mean_rel_std_pct)

@@ -587,7 +587,11 @@ def frf_files(paths: Sequence[str], model: str | None = None, fits: str | None =
 
     if fits and identify:
         raise PilotsimError("use --fit or --identify, not both")
+    from pilotsim.identify import check_excitation
+
     records = [read_record(p, group=group) for p in paths]
+    for r, p in zip(records, paths):  # a response needs e, x and u that vary (a zero u gave a traceback)
+        check_excitation(r, [k for k in ("e", "x") if r.has(k)], window, str(p))
     fit_rows = read_fit_lines(fits) if fits else None
     batches = [(list(records), list(paths))] if average else [([r], [p]) for r, p in zip(records, paths)]
     out = []

@@ -233,6 +233,8 @@ def check_writable(path: str | os.PathLike, directory: bool = False) -> Path:
             raise PilotsimError(f"{p}: exists and is not a folder")
         if not directory and p.is_dir():
             raise PilotsimError(f"{p}: is a folder, not a file")
+        if not directory and not os.access(p, os.W_OK):
+            raise PilotsimError(f"{p}: the file is not writable")
     parent = p.parent
     for q in (parent, *parent.parents):  # the nearest existing ancestor decides: a file there is the cause
         if q.exists():

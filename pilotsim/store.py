@@ -7,6 +7,7 @@ flight and never corrupts the store; re-running the same sweep resumes from what
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 from pathlib import Path
 from typing import Any, Iterator
@@ -75,8 +76,10 @@ class Store:
 
     # -- opening ------------------------------------------------------------------------------
     @staticmethod
-    def _connect(path: Path) -> sqlite3.Connection:
+    def _connect(path: Path, read_only: bool = False) -> sqlite3.Connection:
         try:
+            if read_only:  # read the file as it is: no -shm/-wal files can be made beside it
+                return sqlite3.connect(f"{Path(path).resolve().as_uri()}?mode=ro&immutable=1", uri=True, timeout=30)
             return sqlite3.connect(path, timeout=30)
         except sqlite3.DatabaseError as exc:
             raise PilotsimError(f"{path}: not a pilotsim results store ({exc})") from None
@@ -99,7 +102,13 @@ class Store:
         if head and not head.startswith(b"SQLite format 3"):
             raise PilotsimError(f"{p}: not a pilotsim results store (not an SQLite file)")
         store = cls(p, cls._connect(p))
-        if store._magic() != _MAGIC:
+        magic = store._magic()
+        if magic is None and not os.access(p.parent, os.W_OK | os.X_OK):
+            # a store in a folder that takes no new files: SQLite cannot make a WAL store's -shm there
+            store.close()
+            store = cls(p, cls._connect(p, read_only=True))
+            magic = store._magic()
+        if magic != _MAGIC:
             store.close()
             raise PilotsimError(f"{p}: not a pilotsim results store")
         return store
@@ -125,10 +134,14 @@ class Store:
             except PilotsimError:
                 store.close()
                 raise
-            store._for_writing()
-            store._add_missing_columns()
-            store.set_meta("config", config)
-            store.set_meta("conditions", {**(store.meta("conditions") or {}), **(conditions or {})})
+            try:
+                store._for_writing()
+                store._add_missing_columns()
+                store.set_meta("config", config)
+                store.set_meta("conditions", {**(store.meta("conditions") or {}), **(conditions or {})})
+            except sqlite3.OperationalError as exc:  # a read-only file or disk
+                store.close()
+                raise PilotsimError(f"{p}: the store cannot be written ({exc})") from None
             return store
         if not p.parent.exists():
             raise PilotsimError(f"{p}: folder {p.parent} does not exist")

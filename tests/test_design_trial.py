@@ -226,3 +226,10 @@ def test_unwritable_output_is_refused_before_the_search(tmp_path, monkeypatch, w
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile", "s.toml"]
     assert list((tmp_path / "adir").iterdir()) == []
 
+
+
+@pytest.mark.parametrize("extra", [["--compare", "s.sqlite"], ["--conditions", "MS"]])
+def test_optimize_refuses_options_it_would_ignore(extra):
+    """--compare with --optimize was ignored without a word (the search used its own settings)."""
+    result = CliRunner().invoke(cli, ["design", "--optimize", "--vary", "target.rate=1:20", *extra])
+    assert_one_error(result, "do not apply to --optimize")

@@ -125,7 +125,9 @@ def test_cli_diagnose_json_and_report(tmp_path):
         == ["target_feedforward"]
     r = runner.invoke(cli, ["diagnose", str(data), "--json", "--max-steps", "1", "-o", str(tmp_path / "rep")])
     assert r.exit_code == 0, r.output
-    d = json.loads(r.output)
+    strict = {"parse_constant": lambda c: pytest.fail(f"not strict JSON: {c}")}  # NaN/Infinity were written
+    d = json.loads(r.output, **strict)
+    json.loads((tmp_path / "rep" / "diagnosis.json").read_text(), **strict)
     assert {"file", "base_model", "final_model", "named_effects", "steps"} <= set(d)
     assert d["named_effects"] == ["target_feedforward"]
     step = d["steps"][0]

@@ -176,4 +176,14 @@ def test_plugins_listing_shows_a_bound_on_another_parameter():
 
     rows = {p["name"]: p for p in describe_parameters(MultiRamp)}
     assert rows["min_step"]["range"] == ">= 0, < max_amplitude"
-    assert rows["max_amplitude"]["range"] == "> 0"
+    assert rows["max_amplitude"]["range"] == "> 0, <= 1000"
+
+
+@pytest.mark.parametrize("params", [{"rate": float("inf")}, {"max_amplitude": float("inf")},
+                                    {"max_amplitude": 1e308}, {"hold": (1.0, float("inf"))}])
+def test_multiramp_refuses_non_finite_and_absurd_numbers(params):
+    """rate=inf passed "> 0" and ended in a non-finite Fourier transform; max_amplitude=1e308 overflowed."""
+    pytest.importorskip("pilotsim_multiramp", reason="the example plugin is not installed")
+    with pytest.raises(PilotsimError) as info:
+        create("multiramp", params)
+    assert "\n" not in str(info.value)

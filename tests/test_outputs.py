@@ -274,3 +274,91 @@ def test_definition_mismatch_message_is_compact(tmp_path):
         Store.for_sweep(path, {}, {"seed": 0, "run": {"fs": 100.0}}, conditions={"X": second})
     assert (f"condition X holds results of another definition (target.params.rate: 3.0 there, 5.0 now)"
             in str(err.value)) and len(str(err.value)) < 250
+
+
+# -- stores that cannot be written: read-only folders and files (a non-root user's chmod) ---------
+EXAMPLE_STORE = Path(__file__).resolve().parents[1] / "examples" / "paper-study.sqlite"
+
+
+def test_a_wal_store_is_read_without_writing_beside_it(tmp_path):
+    """In a folder that takes no new files SQLite cannot make a WAL store's -shm: Store.open then
+    reads the file as it is (read-only, immutable). Checked here on the read-only connection itself
+    (root, who runs CI, may write anywhere): the same rows as a normal open, and no file made."""
+    import shutil
+    import sqlite3
+
+    path = tmp_path / "wal.sqlite"
+    shutil.copy(EXAMPLE_STORE, path)
+    conn = sqlite3.connect(path)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.close()
+    with Store.open(path) as s:
+        rows = list(s.rows())
+    for suffix in ("-wal", "-shm"):
+        Path(str(path) + suffix).unlink(missing_ok=True)
+    before = listing(tmp_path)
+    ro = Store(path, Store._connect(path, read_only=True))
+    try:
+        assert list(ro.rows()) == rows and len(rows) == 700
+    finally:
+        ro.close()
+    assert listing(tmp_path) == before
+
+
+def test_store_open_falls_back_to_read_only_where_the_folder_is_not_writable(tmp_path, monkeypatch):
+    """The first connection cannot read the magic (as a WAL store in a chmod-555 folder gives) and
+    the folder is not writable: the store is read read-only instead of 'not a pilotsim results store'."""
+    import shutil
+
+    path = tmp_path / "s.sqlite"
+    shutil.copy(EXAMPLE_STORE, path)
+    real_magic = Store._magic
+    calls = []
+
+    def magic(self):
+        calls.append(1)
+        return None if len(calls) == 1 else real_magic(self)
+
+    monkeypatch.setattr(Store, "_magic", magic)
+    monkeypatch.setattr(os, "access", lambda p, mode: Path(p) != tmp_path)
+    with Store.open(path) as s:
+        assert s.count() == 700
+    assert len(calls) == 2
+
+
+def test_a_store_that_cannot_be_written_is_one_line_error(tmp_path, monkeypatch):
+    """Resuming a store on a read-only file or disk: SQLite's 'attempt to write a readonly database'
+    becomes one line naming the store (it was a traceback)."""
+    import sqlite3
+
+    store = tmp_path / "s.sqlite"
+    args = ["sweep", "--conditions", "MS", "--realizations", "1", "--store", str(store)]
+    assert CliRunner().invoke(cli, args).exit_code == 0
+
+    def readonly(self, key, value):
+        raise sqlite3.OperationalError("attempt to write a readonly database")
+
+    monkeypatch.setattr(Store, "set_meta", readonly)
+    assert_one_error(CliRunner().invoke(cli, args), f"{store}: the store cannot be written")
+
+
+def test_check_writable_refuses_a_file_it_may_not_write(tmp_path, afile, monkeypatch):
+    monkeypatch.setattr(os, "access", lambda p, mode: Path(p) != afile)
+    with pytest.raises(PilotsimError, match=f"{afile}: the file is not writable"):
+        check_writable(afile)
+
+
+def test_frf_of_a_record_whose_u_is_zero_is_one_line_error(tmp_path, rec):
+    """frf on a record with u = 0 gave a scipy traceback (or |H| = 0 and exit 0): now identify's refusal."""
+    zero_u = write_record(rec.model_copy(update={"u": [0.0] * len(rec.u)}), tmp_path / "u0.csv")
+    assert_one_error(CliRunner().invoke(cli, ["frf", str(zero_u)]), "u0.csv: the record's u carries no signal")
+
+
+@pytest.mark.parametrize("command", ["identify", "diagnose"])
+def test_a_validation_file_without_signal_is_named(tmp_path, rec, run_csv, command):
+    """--validate z.csv with a zero-excitation record said "the record's e and x carry no signal"
+    without naming z.csv, so the user looked at the main file."""
+    flat = write_record(rec.model_copy(update={k: [0.0] * len(rec.u) for k in ("e", "x", "ft", "fd")}),
+                        tmp_path / "z.csv")
+    result = CliRunner().invoke(cli, [command, str(run_csv), "--validate", str(flat)])
+    assert_one_error(result, "z.csv: the record's e and x carry no signal")

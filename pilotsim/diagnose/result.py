@@ -107,7 +107,10 @@ class Diagnosis(BaseModel):
         return self._fits
 
     def to_json(self) -> dict[str, Any]:
-        return self.model_dump(mode="json")
+        """The diagnosis as strict JSON: NaN (a refit's missing standard error) is null."""
+        from pilotsim.report import json_numbers
+
+        return json_numbers(self.model_dump(mode="json"))
 
     def validate_on(self, record, window: float | None = None, file: str = "") -> list[Validation]:
         """Each step's fitted model on another run, without refitting: does the extension carry over?"""

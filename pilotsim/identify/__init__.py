@@ -72,12 +72,13 @@ def identify_file(path, model: str = "pool2011", estimator: str = "fast", window
 
     record = read_record(path, group=group)
     pm = get_model(model) if isinstance(model, str) else model
-    if all(record.has(k) for k in pm.inputs + ["u"]):  # else identify names the missing signals
-        check_excitation(record, pm.inputs, window, str(path))
+    other = read_record(validate, group=validate_group) if validate is not None else None
+    for rec, name in ((record, path), (other, validate)):  # both before the fit, each by its file's name
+        if rec is not None and all(rec.has(k) for k in pm.inputs + ["u"]):  # else the missing signals are named
+            check_excitation(rec, pm.inputs, window if rec is record else None, str(name))
     fit = identify(record, pm, estimator, window, seed, initial)
     row = {"file": str(path), **fit.model_dump()}
-    if validate is not None:
-        other = read_record(validate, group=validate_group)
+    if other is not None:
         row["validation"] = {"file": str(validate), **evaluate(other, fit, None, initial)}
     return row
 

@@ -66,7 +66,10 @@ def describe_forcing(spec: dict | None) -> str:
 
 
 def json_numbers(obj):
-    """Infinite numbers (a step's rate) as the strings "inf"/"-inf", which JSON cannot hold as numbers."""
+    """Numbers JSON cannot hold: infinite ones (a step's rate) as the strings "inf"/"-inf", NaN (a
+    standard error that does not exist) as null, so that strict parsers read the result."""
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
     if isinstance(obj, float) and math.isinf(obj):
         return "inf" if obj > 0 else "-inf"
     if isinstance(obj, dict):

@@ -16,16 +16,16 @@ MAX_DRAWS = 10_000  # random draws allowed per level; see MultiRamp.breakpoints
 
 class MultiRampParams(ForcingParams):
     n_levels: int = Field(6, ge=1, le=100, description="number of random levels visited")
-    max_amplitude: float = Field(5.0, gt=0, description="deg; levels are uniform in [-max, max]")
-    min_step: float = Field(1.0, ge=0, description="deg; the smallest change between levels",
+    max_amplitude: float = Field(5.0, gt=0, le=1000, allow_inf_nan=False, description="deg; levels are uniform in [-max, max]")
+    min_step: float = Field(1.0, ge=0, allow_inf_nan=False, description="deg; the smallest change between levels",
                             json_schema_extra={"bounds": "< max_amplitude"})
-    rate: float = Field(3.0, gt=0, description="deg/s")
+    rate: float = Field(3.0, gt=0, allow_inf_nan=False, description="deg/s")
     hold: tuple[float, float] = Field((2.0, 6.0), description="s; hold times are uniform in this range")
     seed: int = Field(0, ge=0)
 
     @model_validator(mode="after")
     def _check(self):
-        if not (0 <= self.hold[0] <= self.hold[1]):
+        if not (0 <= self.hold[0] <= self.hold[1] < float("inf")):
             raise ValueError("hold must be (low, high) with 0 <= low <= high")
         # From level L a draw v ~ U(-A, A) is kept if |v - L| >= min_step. The first level starts from
         # L = 0, where that chance is 1 - min_step/A (the least over all L): zero unless min_step < A.
