@@ -1152,8 +1152,12 @@ def run_optimize(data, vary: list[str], start, reference, focus, name, max_secon
 
 
 def design_json_opt(res: OptimizeResult) -> dict[str, Any]:
+    from pilotsim.report import json_numbers
+
     d = res.model_dump()
     d.pop("toml")
+    if isinstance(d.get("designed"), dict):  # a step's rate is "inf" as in the TOML, not null (the default)
+        d["designed"] = json_numbers(d["designed"])
     both = Design(model=res.model, conditions={res.name: res.prediction, res.reference: res.reference_prediction})
     return design_json(both) | {"optimize": json_safe(d)}
 

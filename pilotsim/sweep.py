@@ -164,7 +164,9 @@ class SweepConfig(BaseModel):
     @field_validator("ramps")
     @classmethod
     def _rates(cls, v):
-        if not v or any(not (r > 0) for r in v):
+        if not v:
+            raise ValueError("give at least one ramp rate (deg/s; inf for steps)")
+        if any(not (r > 0) for r in v):
             raise ValueError("ramp rates must be positive (inf for steps)")
         return v
 

@@ -233,3 +233,15 @@ def test_optimize_refuses_options_it_would_ignore(extra):
     """--compare with --optimize was ignored without a word (the search used its own settings)."""
     result = CliRunner().invoke(cli, ["design", "--optimize", "--vary", "target.rate=1:20", *extra])
     assert_one_error(result, "do not apply to --optimize")
+
+
+def test_optimize_json_keeps_a_steps_rate_as_inf(tmp_path):
+    """optimize.designed.target.params.rate was null for a step (rate inf), which reads as "use the default";
+    the TOML says inf."""
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(SHORT_TOML + '[design]\nstart = "Rinf"\nreference = "Rinf"\nmax_evaluations = 3\n'
+                   '[design.vary]\n"target.amplitude" = [1.0, 3.0]\n')
+    result = CliRunner().invoke(cli, ["design", "--optimize", "--config", str(cfg), "--json"])
+    assert result.exit_code == 0, result.output
+    designed = json.loads(result.stdout)["optimize"]["designed"]
+    assert designed["target"]["params"]["rate"] == "inf", designed
