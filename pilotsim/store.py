@@ -119,8 +119,7 @@ class Store:
         """Open ``path`` to run the sweep ``config``: create it, or resume it if its identity matches."""
         p = Path(path)
         if p.exists() and new:
-            for suffix in ("", "-wal", "-shm"):
-                Path(str(p) + suffix).unlink(missing_ok=True)
+            cls.delete(p)
         if p.exists():
             store = cls.open(p)
             theirs = store.meta("identity")
@@ -156,6 +155,12 @@ class Store:
         store.set_meta("config", config)
         store.set_meta("conditions", conditions or {})
         return store
+
+    @staticmethod
+    def delete(path: str | Path) -> None:
+        """Remove a store's file and its SQLite journal files (``-wal``, ``-shm``)."""
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(path) + suffix).unlink(missing_ok=True)
 
     def check_conditions(self, conditions: dict[str, Any]) -> None:
         """A condition the store already holds results of must keep its definition."""

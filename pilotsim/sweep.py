@@ -501,11 +501,6 @@ def run_sweep(config: SweepConfig, store_path: str | Path = "pilotsim-results.sq
                                  progress)
 
 
-def _remove_store(path: Path) -> None:
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(path) + suffix).unlink(missing_ok=True)
-
-
 def _sweep_into_store(config, runs, conditions, store_path, workers, client, own_client, new, progress):
     created = new or not Path(store_path).exists()
     store, count = None, 0
@@ -543,7 +538,7 @@ def _sweep_into_store(config, runs, conditions, store_path, workers, client, own
             return SweepSummary(store.path, total, already, len(tasks))
     except Exception as exc:
         if created and store is not None and count == 0 and not isinstance(exc, SweepInterrupted):
-            _remove_store(store.path)  # closed by its with block; holds nothing but the configuration
+            Store.delete(store.path)  # closed by its with block; holds nothing but the configuration
         raise
     finally:
         if own_client is not None:
