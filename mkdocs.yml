@@ -64,6 +64,7 @@ nav:
       - Sweeps: api/sweep.md
       - Diagnosis: api/diagnose.md
       - Studies: api/study.md
+      - Tracking: api/track.md
       - Plugin interfaces: api/hookspecs.md
       - Plots: api/plot.md
   - Changelog: changelog.md

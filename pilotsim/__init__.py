@@ -39,6 +39,7 @@ _API = {
     "plot": "pilotsim.plot",
     "Study": "pilotsim.study:Study",
     "study_results": "pilotsim.study:load_results",
+    "track": "pilotsim.track:track",
     # records
     "RunConfig": "pilotsim.records:RunConfig",
     "ForcingSpec": "pilotsim.records:ForcingSpec",
@@ -53,6 +54,7 @@ _API = {
     "Condition": "pilotsim.sweep:Condition",
     "FrfResult": "pilotsim.frf:FrfResult",
     "Diagnosis": "pilotsim.diagnose:Diagnosis",
+    "TrackResult": "pilotsim.track:TrackResult",
 }
 
 __all__ = sorted(["PilotsimError", "__version__", *_API])
@@ -76,6 +78,7 @@ if TYPE_CHECKING:  # what a type checker and an editor see: the same names, impo
     from pilotsim.study import load_results as study_results
     from pilotsim.sweep import Condition, SweepConfig
     from pilotsim.sweep import run_sweep as sweep
+    from pilotsim.track import TrackResult, track
 
 
 def __getattr__(name: str) -> Any:

@@ -491,6 +491,50 @@ def study_report(store, out_dir, as_json) -> None:
             click.echo(f"wrote {path}")
 
 
+@cli.command()
+@click.argument("data", type=click.Path(dir_okay=False))
+@click.option("--model", default="pool2011", show_default=True, help="Linear pilot model (preset or preset+effects).")
+@click.option("--parameters", metavar="LIST", help="Parameters to track, e.g. K_pv,K_pm (default: all).")
+@click.option("--window", type=float, help="Measurement window, s (default: the file's metadata).")
+@click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
+@click.option("--block", type=float, default=0.2, show_default=True, help="The filter's time step, s.")
+@click.option("--baseline/--no-baseline", default=True, show_default=True, help="Also run the recursive-ARX baseline.")
+@click.option("--controlled-element", metavar="EXPR", help="H_c(s), overriding the file's metadata.")
+@click.option("--stick-gain", type=float, help="K_du, overriding the file's metadata.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("-o", "--output", type=click.Path(), help="Write the HTML report, figure and track.json to this folder.")
+@_errors
+def track(data, model, parameters, window, group, block, baseline, controlled_element, stick_gain, as_json,
+          output) -> None:
+    """Track each pilot parameter over a run, with a confidence band, without an assumed shape."""
+    from pilotsim.io import read_record
+    from pilotsim.records import json_ready
+    from pilotsim.track import track as track_record
+
+    if window is not None and not window > 0:
+        raise click.UsageError(f"--window must be positive, got {window:g}")
+    names = [p.strip() for p in parameters.split(",") if p.strip()] if parameters is not None else None
+    if names is not None and not names:
+        raise click.UsageError("--parameters needs at least one name, e.g. K_pv,K_pm")
+    if output:
+        from pilotsim.files import check_writable
+
+        check_writable(output, directory=True)
+    record = read_record(data, group=group)
+    result = track_record(record, model, parameters=names, window=window, block=block, baseline=baseline,
+                          controlled_element=controlled_element, stick_gain=stick_gain, file=str(data))
+    if as_json:
+        click.echo(json.dumps(json_ready(result.model_dump())))
+    else:
+        console.print_track(result)
+    if output:
+        from pilotsim.report.track import write_track_report
+
+        path = write_track_report(result, output)
+        if not as_json:
+            click.echo(f"wrote {path}")
+
+
 def main() -> None:
     cli(prog_name="pilotsim")
 

@@ -11,6 +11,7 @@ if TYPE_CHECKING:
     from pilotsim.study import StudySummary
     from pilotsim.design import DesignPrediction, MonteCarloComparison, OptimizeResult
     from pilotsim.diagnose import Diagnosis
+    from pilotsim.track import TrackResult
     from pilotsim.sweep import SweepResults, SweepSummary
 
 
@@ -263,3 +264,26 @@ def print_study(summary: "StudySummary") -> None:
                           f(test.p, ".3g") if test else "")
         table.add_section()
     print_table(term, table)
+
+
+def print_track(result: "TrackResult") -> None:
+    """A tracked run (:class:`pilotsim.track.TrackResult`): per parameter the time-invariant fit, the
+    smoothed estimate at the start and the end, its range, the random walk and the band factor."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from pilotsim.report.track import HEADER, summary_rows
+
+    table = Table(title=f"{result.file}: {result.model} tracked over {len(result.t)} blocks of {result.block:g} s",
+                  title_justify="left")
+    for col in HEADER:
+        column(table, col, "left" if col == "parameter" else "right")
+    for row in summary_rows(result):
+        table.add_row(*row)
+    console = Console()
+    print_table(console, table)
+    line = (f"log-likelihood {result.loglik:.1f} (constant parameters: {result.loglik_constant:.1f}), whitening AR "
+            f"order {result.noise_order}, {result.evaluations} filter passes, {result.seconds:.2f} s")
+    if result.baseline is not None:
+        line += f"; recursive-ARX baseline memory {result.baseline.memory:g} s"
+    console.print(line)

@@ -1,0 +1,92 @@
+"""The records of ``pilotsim track``: a parameter's trajectory, the recursive-ARX baseline's, and
+the whole result."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Optional
+
+from pydantic import BaseModel, ConfigDict
+
+from pilotsim.records import FitResult
+
+if TYPE_CHECKING:
+    import pandas
+
+
+class ParameterTrace(BaseModel):
+    """One parameter over the tracker's time grid: estimate and standard deviation per block."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    value: list[float]
+    std: list[float]
+
+
+class ArxTrack(BaseModel):
+    """The recursive-ARX baseline (:mod:`pilotsim.track.arx`): ``values`` of the pilot parameters it
+    yields (NaN where its poles are not a complex pair) on the time grid ``t``; the ARX orders and
+    delays (samples at ``fs``), the forgetting factor and its memory (s, chosen by the one-step
+    prediction error)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    t: list[float]
+    values: dict[str, list[Optional[float]]]
+    fs: float
+    orders: dict[str, int]
+    delays: dict[str, int]
+    forgetting: float
+    memory: float
+    prediction_error: float
+
+
+class TrackResult(BaseModel):
+    """A tracked run.
+
+    - ``t``: the blocks' mid-times (s, the record's clock), ``block`` their length
+    - ``smoothed``: per parameter, each block's estimate from the whole record and its standard
+      deviation (the band is value +- 1.96 std); ``filtered``: from the data up to the block
+    - ``process_noise``: each parameter's random-walk variance per second (maximum likelihood);
+      ``walk_per_window``: the same as the standard deviation of the walk over the whole window in
+      units of the time-invariant standard error (0.0001: constant; 1: it wanders by as much as the
+      window can tell)
+    - ``band_factor``: the sandwich factor the standard deviations carry (module
+      :mod:`pilotsim.track`); ``noise_order``, ``noise_variance``: the whitening AR model
+    - ``loglik``: the log-likelihood at the chosen process noise; ``loglik_constant``: at the
+      smallest (every parameter constant)
+    - ``start``: the time-invariant fit the tracker starts from and is linearised at
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    file: str = ""
+    model: str
+    parameters: list[str]
+    t: list[float]
+    block: float
+    smoothed: dict[str, ParameterTrace]
+    filtered: dict[str, ParameterTrace]
+    process_noise: dict[str, float]
+    walk_per_window: dict[str, float]
+    band_factor: dict[str, float]
+    noise_order: int
+    noise_variance: float
+    loglik: float
+    loglik_constant: float
+    evaluations: int
+    start: FitResult
+    baseline: Optional[ArxTrack] = None
+    seconds: float
+    controlled_element: Optional[str] = None
+    stick_gain: Optional[float] = None
+
+    def to_dataframe(self, which: str = "smoothed") -> "pandas.DataFrame":
+        """One row per block: t, then each parameter's value and std (``which``: smoothed or filtered)."""
+        import pandas as pd
+
+        traces = self.smoothed if which == "smoothed" else self.filtered
+        data: dict[str, list[float]] = {"t": self.t}
+        for name in self.parameters:
+            data[name] = traces[name].value
+            data[f"{name}_std"] = traces[name].std
+        return pd.DataFrame(data)
