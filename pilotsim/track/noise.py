@@ -4,9 +4,13 @@ The residual of a pilot model is the remnant: coloured noise (in pilotsim's simu
 through 1/(1 + 0.06 s)^4, in a person something similar), and a Kalman filter that takes it for
 white noise trusts every sample as if it were independent, so its bands are too narrow. The
 residual of the time-invariant fit is therefore described by an autoregressive model
-A(q) r = e, e white (least squares, the order by BIC), and the
-measured u and every basis signal are filtered by A(q) before the filter sees them: generalised
-least squares in time. A(q) is short (at most ``MAX_ORDER`` samples) next to the time scales on which
+A(q) r = e, e white, and the measured u and every basis signal are filtered by A(q) before the
+filter sees them: generalised least squares in time. A(q) comes from the Levinson-Durbin recursion
+on the residual's Welch spectrum floored at ``FLOOR`` of its peak, the order by BIC: where the
+remnant is nearly absent (pilotsim's falls as omega^-8 above 17 rad/s) an unfloored whitening
+filter would weight those frequencies by up to 1e5 and lean on the model's smallest errors there;
+floored, the noise model is conservative above the floor and exact below it, and the filter's
+``variance`` is the floored model's (so the filter's bands are right where the information is). A(q) is short (at most ``MAX_ORDER`` samples) next to the time scales on which
 parameters change, so filtering the basis signals before multiplying them by slowly varying
 parameters changes the model by a negligible amount.
 """
