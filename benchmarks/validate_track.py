@@ -67,6 +67,8 @@ def _step_case(args):
         # (recursive ARX reads no gain of a channel with sensor dynamics: K_pm is nan there)
         # the noise floor: the start's information per second, 4 s of it
         row["floor4"] = float(res.start.std_errors_robust[p] * np.sqrt(res.start.window / 4.0))
+        row["jump"] = any(j.parameter == p and abs(j.t - t_step) <= 2.0 for j in res.jumps)
+        row["other_jumps"] = sum(1 for j in res.jumps if not (j.parameter in new and abs(j.t - t_step) <= 2.0))
         out[p] = row
     return out, res.seconds
 
@@ -81,6 +83,8 @@ def run_steps(n: int, workers: int, ratio: float) -> None:
         for p, value in new.items():
             print(f"  {p} -> {value}; noise floor of 4 s of data: sd {np.mean([r[0][p]['floor4'] for r in rows]):.3f} "
                   f"({100 * np.mean([r[0][p]['floor4'] for r in rows]) / value:.0f} % of the new value)")
+            print(f"    a jump found in {p} within 2 s of the change: {np.mean([r[0][p]['jump'] for r in rows]):.2f}; "
+                  f"other jumps per record {np.mean([r[0][p]['other_jumps'] for r in rows]):.2f}")
             for kind in ("smoothed", "filtered", "arx"):
                 a = np.array([r[0][p][kind] for r in rows])  # (n, len(AFTER))
                 within = np.abs(a - value) <= 0.1 * value
@@ -100,23 +104,31 @@ def _coverage_case(seed):
         tr = getattr(res, kind)
         cov[kind] = {p: float(np.mean(np.abs(np.asarray(tr[p].value) - TRUTH[p]) <= 1.96 * np.asarray(tr[p].std)))
                      for p in res.parameters}
-    nm = {p: float(np.mean(res.smoothed[p].value)) for p in ("omega_nm", "zeta_nm")}
+    nm = {p: float(np.mean(res.smoothed[p].value)) for p in res.parameters}
+    sd = {p: float(np.mean(res.smoothed[p].std)) for p in res.parameters}
     b = res.baseline
     arx = {p: float(np.nanmean(np.array([np.nan if x is None else x for x in b.values[p]], float)))
            for p in ("omega_nm", "zeta_nm")} if b else {}
-    return cov, nm, arx, res.seconds
+    return cov, nm, arx, sd, len(res.jumps)
 
 
 def run_coverage(n: int, workers: int) -> None:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(workers) as ex:
         rows = list(ex.map(_coverage_case, range(n)))
-    print(f"\ntime-invariant records: {n}, {time.perf_counter() - t0:.0f} s")
+    print(f"\ntime-invariant records: {n}, {time.perf_counter() - t0:.0f} s; records with a (false) jump: "
+          f"{np.mean([r[4] > 0 for r in rows]):.3f}")
     for kind in ("smoothed", "filtered"):
         print(f"  {kind} 95 % band covers the truth (share of blocks; +- se over records):")
         for p in TRUTH:
             c = np.array([r[0][kind][p] for r in rows])
             print(f"    {p:9s} {c.mean():.3f} +- {c.std(ddof=1) / np.sqrt(n):.3f}")
+    print("  the smoothed estimate (time average per record) across records:")
+    for p in TRUTH:
+        est = np.array([r[1][p] for r in rows])
+        sd = np.array([r[3][p] for r in rows])
+        print(f"    {p:9s} bias {100 * (est.mean() / TRUTH[p] - 1):+.1f} % ({(est.mean() - TRUTH[p]) / est.std(ddof=1):+.2f} sd); "
+              f"mean band sd / sd across records {sd.mean() / est.std(ddof=1):.2f} (+- {1 / np.sqrt(2 * (n - 1)):.2f})")
     for p in ("omega_nm", "zeta_nm"):
         tr = np.array([r[1][p] for r in rows])
         ax = np.array([r[2].get(p, np.nan) for r in rows])

@@ -499,13 +499,15 @@ def study_report(store, out_dir, as_json) -> None:
 @click.option("--group", metavar="NAME", help="MATLAB struct whose fields overlay the top level.")
 @click.option("--block", type=float, default=0.2, show_default=True, help="The filter's time step, s.")
 @click.option("--baseline/--no-baseline", default=True, show_default=True, help="Also run the recursive-ARX baseline.")
+@click.option("--max-jumps", type=click.IntRange(min=0), default=4, show_default=True,
+              help="Sudden changes (single large steps of a walk) looked for; 0: a Gaussian walk only.")
 @click.option("--controlled-element", metavar="EXPR", help="H_c(s), overriding the file's metadata.")
 @click.option("--stick-gain", type=float, help="K_du, overriding the file's metadata.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @click.option("-o", "--output", type=click.Path(), help="Write the HTML report, figure and track.json to this folder.")
 @_errors
-def track(data, model, parameters, window, group, block, baseline, controlled_element, stick_gain, as_json,
-          output) -> None:
+def track(data, model, parameters, window, group, block, baseline, max_jumps, controlled_element, stick_gain,
+          as_json, output) -> None:
     """Track each pilot parameter over a run, with a confidence band, without an assumed shape."""
     from pilotsim.io import read_record
     from pilotsim.records import json_ready
@@ -522,7 +524,8 @@ def track(data, model, parameters, window, group, block, baseline, controlled_el
         check_writable(output, directory=True)
     record = read_record(data, group=group)
     result = track_record(record, model, parameters=names, window=window, block=block, baseline=baseline,
-                          controlled_element=controlled_element, stick_gain=stick_gain, file=str(data))
+                          max_jumps=max_jumps, controlled_element=controlled_element, stick_gain=stick_gain,
+                          file=str(data))
     if as_json:
         click.echo(json.dumps(json_ready(result.model_dump())))
     else:

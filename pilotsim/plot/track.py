@@ -35,6 +35,9 @@ def trajectories(result: TrackResult, ax: Any = None, truth: dict[str, Any] | No
         if truth and name in truth:
             tt, tv = truth[name]
             a.plot(tt, tv, color="k", lw=1.0, label="truth (simulation)")
+        for jump in result.jumps:
+            if jump.parameter == name:
+                a.axvline(jump.t, color="C3", lw=0.8, ls="-.", label="sudden change")
         unit = result.start.units.get(name, "")
         a.set_ylabel(f"{name}" + (f", {unit}" if unit and unit != "-" else ""))
         a.grid(alpha=0.3)

@@ -46,10 +46,15 @@ def write_track_report(result: TrackResult, out_dir: str | os.PathLike[str]) -> 
     arx = ("" if base is None else
            f"<p>Recursive-ARX baseline: forgetting factor {base.forgetting:.5f} (memory {base.memory:g} s, the "
            f"smallest one-step prediction error), {base.fs:g} Hz, delays {escape(base.delays)} samples.</p>")
+    jumps = ("<p>No sudden change passed the threshold "
+             f"(2 x log-likelihood gain &gt; {result.jump_threshold or 0:.1f}).</p>" if not result.jumps else
+             "<p>Sudden changes:</p>" + table(["parameter", "t, s", "std of the step", "2 x log-likelihood gain"],
+                                              [[j.parameter, f"{j.t:.2f}", f"{j.std:.3g}", f"{j.lr:.1f}"]
+                                               for j in result.jumps]))
     body = (f"<p>{INTRO}</p><p>File <code>{escape(result.file)}</code>, model <code>{escape(result.model)}</code>, "
             f"{len(result.t)} blocks of {result.block:g} s, whitening AR order {result.noise_order}, "
             f"log-likelihood {result.loglik:.1f} (every parameter constant: {result.loglik_constant:.1f}), "
-            f"{result.seconds:.2f} s.</p>" + table(HEADER, summary_rows(result)) + arx)
+            f"{result.seconds:.2f} s.</p>" + table(HEADER, summary_rows(result)) + jumps + arx)
     text = json.dumps(json_ready(result.model_dump()))
     return write_folder(out_dir, folder_files(page(f"pilotsim track: {result.file}", body, [fig]), [fig],
                                               **{"track.json": text + "\n"}))

@@ -7,15 +7,17 @@ around the time-invariant fit of the same record, exactly in the gains and to fi
 dynamics (:mod:`pilotsim.track.linearized`); the remnant's colour is taken out by an AR whitening
 filter fitted to that fit's residual (:mod:`pilotsim.track.noise`). The filter runs over blocks
 of ``BLOCK`` s, the Rauch-Tung-Striebel smoother gives every block's estimate from the whole
-record. The bands are the smoother's (and the filter's) standard deviations times a per-parameter
+record. A parameter's walk may also take single large steps where the likelihood gain passes a
+family-wise threshold (:mod:`pilotsim.track.jumps`), so a sudden change is not smeared over tens of
+seconds. The bands are the smoother's (and the filter's) standard deviations times a per-parameter
 sandwich factor of the whitened time-invariant fit (what colour the AR model leaves). A
 recursive-ARX baseline (:mod:`pilotsim.track.arx`) runs on the same data for comparison.
 """
 
 from pilotsim.facade import callable_module
-from pilotsim.track.result import ArxTrack, ParameterTrace, TrackResult
+from pilotsim.track.result import ArxTrack, JumpRecord, ParameterTrace, TrackResult
 from pilotsim.track.tracker import BLOCK, track
 
-__all__ = ["BLOCK", "ArxTrack", "ParameterTrace", "TrackResult", "track"]
+__all__ = ["BLOCK", "ArxTrack", "JumpRecord", "ParameterTrace", "TrackResult", "track"]
 
 callable_module(__name__, track)

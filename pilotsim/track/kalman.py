@@ -36,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv, dposv
 
 from pilotsim.track.linearized import Basis
 
@@ -83,26 +84,33 @@ class Pass:
 def run(lin: Linearised, m0: np.ndarray, P0: np.ndarray, q: np.ndarray, r: float, dt: float,
         smooth: bool = True) -> Pass:
     """The filter (and, where ``smooth``, the smoother) over every block, from the prior
-    N(m0, P0), with process noise ``q`` per second and measurement noise ``r``."""
+    N(m0, P0), with process noise ``q`` per second (n,), or per block (K, n): the variance of the
+    step into block k, and measurement noise ``r``."""
     K, n = lin.g.shape
     mf, Pf = np.empty((K, n)), np.empty((K, n, n))
     mp, Pp = np.empty((K, n)), np.empty((K, n, n))
-    Qd = np.diag(np.asarray(q, float) * dt)
+    q = np.asarray(q, float)
+    Qs = q[:, :, None] * np.eye(n) * dt if q.ndim == 2 else None
+    Qd = np.diag(q * dt) if q.ndim == 1 else None
     m, P = np.array(m0, float), np.array(P0, float)
     loglik = -0.5 * K * lin.samples * np.log(2 * np.pi * r)
     hth_r = lin.hth / r
+    eye = np.eye(n)
     for k in range(K):
         if k:
-            P = P + Qd
+            P = P + (Qd if Qs is None else Qs[k])
         mp[k], Pp[k] = m, P
         d = m - lin.at[k]
-        hv = lin.g[k] - lin.hth[k] @ d
-        vv = lin.e0[k] - 2 * lin.g[k] @ d + d @ lin.hth[k] @ d
-        A = np.eye(n) + P @ hth_r[k]  # P+ = A^-1 P; det A = det P- / det P+
-        Pnew = np.linalg.solve(A, P)
-        Pnew = 0.5 * (Pnew + Pnew.T)
-        step = Pnew @ hv / r
-        loglik -= 0.5 * (np.linalg.slogdet(A)[1] + (vv - hv @ step) / r)
+        hd = lin.hth[k] @ d
+        hv = lin.g[k] - hd
+        vv = lin.e0[k] - 2 * (lin.g[k] @ d) + d @ hd
+        # one LU of A = I + P H'H / r: P+ = A^-1 P, the step A^-1 P H'v / r, det A = det P- / det P+
+        lu, _, X, info = dgesv(eye + P @ hth_r[k], np.column_stack([P, P @ hv]))
+        if info:
+            raise np.linalg.LinAlgError("singular matrix in the Kalman update")
+        Pnew = 0.5 * (X[:, :n] + X[:, :n].T)
+        step = X[:, n] / r
+        loglik -= 0.5 * (np.sum(np.log(np.abs(np.diagonal(lu)))) + (vv - hv @ step) / r)
         m, P = m + step, Pnew
         mf[k], Pf[k] = m, P
     if not smooth:
@@ -110,24 +118,39 @@ def run(lin: Linearised, m0: np.ndarray, P0: np.ndarray, q: np.ndarray, r: float
     ms, Ps = mf.copy(), Pf.copy()
     G = np.zeros((K, n, n))
     for k in range(K - 2, -1, -1):
-        G[k] = np.linalg.solve(Pp[k + 1], Pf[k]).T  # P_f[k] P_p[k+1]^-1 (both symmetric)
-        ms[k] = mf[k] + G[k] @ (ms[k + 1] - mp[k + 1])
-        Ps[k] = Pf[k] + G[k] @ (Ps[k + 1] - Pp[k + 1]) @ G[k].T
-        Ps[k] = 0.5 * (Ps[k] + Ps[k].T)
+        _, x, info = dposv(Pp[k + 1], Pf[k])  # P_p[k+1]^-1 P_f[k] by Cholesky (P_p is positive definite)
+        if info:
+            raise np.linalg.LinAlgError("the smoother's predicted covariance is not positive definite")
+        g = x.T  # P_f[k] P_p[k+1]^-1 (both symmetric)
+        G[k] = g
+        ms[k] = mf[k] + g @ (ms[k + 1] - mp[k + 1])
+        s_k = Pf[k] + g @ (Ps[k + 1] - Pp[k + 1]) @ x
+        Ps[k] = 0.5 * (s_k + s_k.T)
     return Pass(mf, Pf, mp, Pp, ms, Ps, G, float(loglik))
 
 
-def increments(result: Pass) -> np.ndarray:
-    """sum_{k >= 1} E[w_k w_k' | all data] on the diagonal: (n,), from a smoothed pass."""
+def block_increments(result: Pass) -> np.ndarray:
+    """E[w_{k,i}^2 | all data] of every step k >= 1 and parameter: (K - 1, n), from a smoothed pass."""
     ms, Ps, G = result.m_smooth, result.P_smooth, result.gains
     assert ms is not None and Ps is not None and G is not None
     d = np.diff(ms, axis=0)
     lag = np.einsum("kij,kij->ki", Ps[1:], G[:-1])  # diag(P_s[k] G[k-1]^T), the lag-one covariance
     diag = np.einsum("kii->ki", Ps)
-    return (d * d + diag[1:] + diag[:-1] - 2 * lag).sum(axis=0)
+    return d * d + diag[1:] + diag[:-1] - 2 * lag
 
 
-def gradient_log_q(result: Pass, q: np.ndarray, dt: float) -> np.ndarray:
-    """d loglik / d log q_i (module text), from a smoothed pass at process noise ``q``."""
-    K = result.m_filt.shape[0]
-    return 0.5 * (increments(result) / (np.asarray(q, float) * dt) - (K - 1))
+def increments(result: Pass) -> np.ndarray:
+    """sum_{k >= 1} E[w_k w_k' | all data] on the diagonal: (n,), from a smoothed pass."""
+    return block_increments(result).sum(axis=0)
+
+
+def gradient_log_q(result: Pass, q: np.ndarray, dt: float, jumps: np.ndarray | None = None) -> np.ndarray:
+    """d loglik / d log q_i (module text), from a smoothed pass at process noise ``q`` per second; with
+    ``jumps`` (K, n), the extra variance of single steps (the pass ran with q dt + jumps[k] into
+    block k), the same derivative of q's share: 1/2 sum_k q_i dt (E[w_ki^2] - Q_ki) / Q_ki^2."""
+    q = np.asarray(q, float)
+    if jumps is None:
+        K = result.m_filt.shape[0]
+        return 0.5 * (increments(result) / (q * dt) - (K - 1))
+    Q = q * dt + jumps[1:]
+    return 0.5 * np.sum(q * dt * (block_increments(result) - Q) / (Q * Q), axis=0)

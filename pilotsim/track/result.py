@@ -22,6 +22,19 @@ class ParameterTrace(BaseModel):
     std: list[float]
 
 
+class JumpRecord(BaseModel):
+    """A sudden change the tracker found (:mod:`pilotsim.track.jumps`): the ``parameter``, the time
+    ``t`` (s, the start of the block it enters), the standard deviation of its step and twice the
+    log-likelihood it gained (``lr``, against the result's ``jump_threshold``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    parameter: str
+    t: float
+    std: float
+    lr: float
+
+
 class ArxTrack(BaseModel):
     """The recursive-ARX baseline (:mod:`pilotsim.track.arx`): ``values`` of the pilot parameters it
     yields (NaN where its poles are not a complex pair) on the time grid ``t``; the ARX orders and
@@ -50,6 +63,8 @@ class TrackResult(BaseModel):
       ``walk_per_window``: the same as the standard deviation of the walk over the whole window in
       units of the time-invariant standard error (0.0001: constant; 1: it wanders by as much as the
       window can tell)
+    - ``jumps``: the sudden changes found (a parameter's walk taking one large step), with the
+      threshold twice their log-likelihood gain had to pass
     - ``band_factor``: the sandwich factor the standard deviations carry (module
       :mod:`pilotsim.track`); ``noise_order``, ``noise_variance``: the whitening AR model
     - ``loglik``: the log-likelihood at the chosen process noise; ``loglik_constant``: at the
@@ -67,6 +82,8 @@ class TrackResult(BaseModel):
     smoothed: dict[str, ParameterTrace]
     filtered: dict[str, ParameterTrace]
     process_noise: dict[str, float]
+    jumps: list[JumpRecord] = []
+    jump_threshold: Optional[float] = None
     walk_per_window: dict[str, float]
     band_factor: dict[str, float]
     noise_order: int

@@ -16,10 +16,10 @@ from pilotsim.identify import Problem, identify, one_blas_thread
 from pilotsim.models import PilotModel
 from pilotsim.plant import plant_of
 from pilotsim.records import DataRecord
-from pilotsim.track import kalman
+from pilotsim.track import jumps, kalman
 from pilotsim.track.linearized import Basis, basis, block_moments
 from pilotsim.track.noise import NoiseModel, fit_noise
-from pilotsim.track.result import ParameterTrace, TrackResult
+from pilotsim.track.result import JumpRecord, ParameterTrace, TrackResult
 
 BLOCK = 0.2  # s: the filter's time step (parameters are constant within a block)
 PRIOR_SECONDS = 1.0  # the start's spread: the time-invariant estimate as certain as 1 s of data make it
@@ -71,13 +71,15 @@ def _sandwich_factor(B: Basis, W: np.ndarray, theta0: np.ndarray, r: float, fs: 
 @one_blas_thread()
 def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, parameters: Sequence[str] | None = None,
           window: float | None = None, block: float = BLOCK, controlled_element: str | None = None,
-          stick_gain: float | None = None, baseline: bool = True, file: str = "",
+          stick_gain: float | None = None, baseline: bool = True, max_jumps: int = jumps.MAX_JUMPS,
+          file: str = "",
           progress: Progress | None = None) -> TrackResult:
     """Track ``parameters`` (default: all of the model's) of a linear ``model`` over ``record``'s
     measurement window (the method: :mod:`pilotsim.track`). Returns the smoothed trajectory (every
     block's estimate from the whole record) and the filtered one (from the data up to that block),
     each with its standard deviation; where ``baseline``, also the recursive-ARX baseline
-    (:mod:`pilotsim.track.arx`). Nothing of the record's metadata but its plant is read."""
+    (:mod:`pilotsim.track.arx`). ``max_jumps``: sudden changes looked for (:mod:`pilotsim.track.jumps`;
+    0: a Gaussian random walk only). Nothing of the record's metadata but its plant is read."""
     t_start = time.perf_counter()
     if not block > 0:
         raise PilotsimError(f"block must be positive (seconds), got {block:g}")
@@ -122,26 +124,48 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
         return -kalman.run(lin, theta0, P0, q, r, dt, smooth=False).loglik
 
     common = minimize_scalar(nll_common, bounds=tuple(np.log(RHO_RANGE)), method="bounded",
-                             options={"xatol": 0.05})
+                             options={"xatol": 0.3})  # a start for the per-parameter search
     q = np.exp(2 * float(common.x)) * var / T
     bounds = list(zip(np.log(Q_RANGE[0] ** 2 * var / T), np.log(Q_RANGE[1] ** 2 * var / T)))
     q = np.clip(q, np.exp([b[0] for b in bounds]), np.exp([b[1] for b in bounds]))
 
+    extra = np.zeros((K, len(names)))  # the jumps' variances per step (pilotsim.track.jumps)
+
     def nll(log_q: np.ndarray) -> tuple[float, np.ndarray]:
         nonlocal evaluations
         evaluations += 1
-        res = kalman.run(lin, theta0, P0, np.exp(log_q), r, dt)
-        return -res.loglik, -kalman.gradient_log_q(res, np.exp(log_q), dt)
+        qq = np.exp(log_q)
+        res = kalman.run(lin, theta0, P0, qq[None] + extra / dt, r, dt)
+        return -res.loglik, -kalman.gradient_log_q(res, qq, dt, extra if found else None)
 
-    passes = 0
-    for passes in range(1, 3):  # the second pass linearised at the first's smoothed trajectory
-        opt = minimize(nll, np.log(q), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 50})
-        q = np.exp(opt.x)
-        res = kalman.run(lin, theta0, P0, q, r, dt)
-        if passes == 2:
-            break
-        assert res.m_smooth is not None
-        lin = kalman.linearise(B, moments, L, res.m_smooth)
+    def choose_q(start: np.ndarray, iterations: int) -> np.ndarray:
+        # the log-likelihood to 0.01 (its differences of interest are of order 1)
+        opt = minimize(nll, np.log(start), jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": iterations, "ftol": 0.01 / max(abs(res0), 1.0), "gtol": 1e-3})
+        return np.exp(opt.x)
+
+    found: list[jumps.Jump] = []
+    if max_jumps:  # sudden changes first, against constant parameters (pilotsim.track.jumps)
+        if progress:
+            progress("looking for sudden changes")
+        span = np.array([pm.upper[pm.index[n]] - pm.lower[pm.index[n]] for n in names])
+        limit = jumps.threshold(K - 1, len(names))
+        q_flat = np.exp([b[0] for b in bounds])
+        for _ in range(max_jumps):
+            evaluations += 1
+            res = kalman.run(lin, theta0, P0, q_flat[None] + extra / dt, r, dt)
+            jump = jumps.best_jump(res, lin, q_flat * dt + extra, r, span)
+            if jump is None or jump.lr <= limit:
+                break
+            extra[jump.k, jump.i] += jump.variance
+            found.append(jump)
+    res0 = float(common.fun)
+    q = choose_q(q, 50)  # then the walk's variance per parameter, the jumps held
+    res = kalman.run(lin, theta0, P0, q[None] + extra / dt, r, dt)
+    assert res.m_smooth is not None
+    lin = kalman.linearise(B, moments, L, res.m_smooth)  # the iterated extended smoother
+    q = choose_q(q, 20)
+    res = kalman.run(lin, theta0, P0, q[None] + extra / dt, r, dt)
     ti = kalman.run(lin, theta0, P0, np.exp([b[0] for b in bounds]), r, dt, smooth=False).loglik
     factor = _sandwich_factor(B, W, theta0, r, problem.fs)
     assert res.m_smooth is not None and res.P_smooth is not None
@@ -163,6 +187,8 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
         file=file, model=pm.name, parameters=names, t=t.tolist(), block=dt,
         smoothed=traces(res.m_smooth, res.P_smooth), filtered=traces(res.m_filt, res.P_filt),
         process_noise={n: float(v) for n, v in zip(names, q)},
+        jumps=[JumpRecord(parameter=names[j.i], t=float(t[j.k] - dt / 2), std=float(np.sqrt(j.variance)),
+                          lr=j.lr) for j in found], jump_threshold=float(jumps.threshold(K - 1, len(names))),
         walk_per_window={n: float(np.sqrt(v * T / s2)) for n, v, s2 in zip(names, q, var)},
         band_factor={n: float(v) for n, v in zip(names, factor)},
         noise_order=noise.order, noise_variance=float(r), loglik=res.loglik, loglik_constant=float(ti),

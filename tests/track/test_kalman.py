@@ -82,3 +82,42 @@ def test_noise_model_recovers_a_known_ar_process():
     assert model.order >= 2
     np.testing.assert_allclose(model.ar[:3], [1.0, -0.5, 0.2], atol=0.03)
     assert model.variance == pytest.approx(1.0, rel=0.05)
+
+
+def test_jump_gain_in_closed_form_equals_a_filter_pass():
+    # the backward information filter's closed form of loglik(J) (pilotsim.track.jumps) against running the
+    # filter with the extra variance in that one step; exact to rounding
+    from pilotsim.track import jumps
+
+    H, y, lin = _problem(seed=9, K=12, L=5, n=3)
+    lin = kalman.Linearised(np.random.default_rng(1).standard_normal((12, 3)) * 0.1, lin.hth, lin.g, lin.e0, 5)
+    m0, P0, q, r, dt = np.zeros(3), np.eye(3), np.array([0.1, 0.02, 0.3]), 0.8, 0.5
+    res = kalman.run(lin, m0, P0, q, r, dt)
+    L, eta = jumps.backward_information(lin, np.tile(q * dt, (12, 1)), r)
+    for k, i, J in [(3, 1, 0.7), (7, 0, 2.0), (11, 2, 0.05)]:
+        extra = np.zeros((12, 3))
+        extra[k, i] = J
+        direct = kalman.run(lin, m0, P0, q[None] + extra / dt, r, dt, smooth=False).loglik - res.loglik
+        S = res.P_pred[k].copy()
+        b = eta[k] - L[k] @ res.m_pred[k]
+        S2 = S.copy()
+        S2[i, i] += J
+        closed = jumps.log_density_term(S2, L[k], b) - jumps.log_density_term(S, L[k], b)
+        assert closed == pytest.approx(direct, rel=1e-9, abs=1e-12)
+
+
+def test_per_block_process_noise_equals_the_dense_gaussian_density():
+    H, y, lin = _problem(seed=4, K=4, L=3, n=2)
+    m0, P0, r, dt = np.zeros(2), np.eye(2), 0.6, 0.5
+    q_blocks = np.array([[0.1, 0.2], [0.1, 0.2], [3.0, 0.2], [0.1, 0.2]])  # a large step into block 2
+    K, L_, n = H.shape
+    C = np.zeros((K * n, K * n))
+    steps = np.cumsum(np.vstack([np.zeros(n), q_blocks[1:] * dt]), axis=0)  # Var of the walk up to block k
+    for j in range(K):
+        for k in range(K):
+            C[j * n:(j + 1) * n, k * n:(k + 1) * n] = P0 + np.diag(steps[min(j, k)])
+    X = np.zeros((K * L_, K * n))
+    for k in range(K):
+        X[k * L_:(k + 1) * L_, k * n:(k + 1) * n] = H[k]
+    dense = multivariate_normal(np.zeros(K * L_), X @ C @ X.T + r * np.eye(K * L_)).logpdf(y.ravel())
+    assert kalman.run(lin, m0, P0, q_blocks, r, dt).loglik == pytest.approx(dense, rel=1e-10)

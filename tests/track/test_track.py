@@ -54,7 +54,17 @@ def test_a_low_noise_step_is_followed_within_4_s():
     assert abs(np.interp(54.0, t, v) - 1.8) <= 0.18
     assert np.all(np.abs(v[t < 46] - 1.2) <= 0.12)
     assert np.all(np.abs(v[t > 54] - 1.8) <= 0.18)
-    assert res.walk_per_window["K_pv"] > 10 * res.walk_per_window["K_pm"]  # only the gain that moved walks
+    # the step is found as a jump of K_pv in the block it falls in (0.2 s blocks), and nothing else jumps
+    assert len(res.jumps) == 1 and res.jumps[0].parameter == "K_pv" and abs(res.jumps[0].t - 50.0) <= 0.4
+    assert res.jumps[0].lr > res.jump_threshold
+
+
+def test_no_jump_where_nothing_changes(record):
+    # a constant pilot: no sudden change passes the family-wise threshold here (the rate over 100 records is
+    # measured by benchmarks/validate_track.py); with jumps off the result is the Gaussian walk's
+    res = track(record, baseline=False)
+    assert res.jumps == [] and res.jump_threshold > 10
+    assert track(record, baseline=False, max_jumps=0).smoothed == res.smoothed
 
 
 def test_truth_is_not_read(record):
