@@ -3,7 +3,9 @@ compares with the recursive-ARX baseline on the same data (issue 20).
 
 pool2011 in the paper's MS condition, the default 20 % remnant, each realization seeded apart:
 
-- ``--step``: K_pv steps from 1.2 to 1.8 at 50 s (and, held out, K_pm from 4.0 to 2.5 at 40 s).
+- ``--step``: K_pv steps from 1.2 to 1.8 at 50 s (and, held out, K_pm from 4.0 to 2.5 at 40 s; and
+  K_pv changes by a sigmoid from 1.2 to 1.8, midpoint 50 s, rate 1/s, compared with Zaal's sigmoid
+  fit of the same record, which assumes the shape).
   Per realization the smoothed and filtered estimates at 1, 2, 4 and 8 s after the step; the share
   within 10 % of the new value 4 s after it; the mean over realizations and when it gets within
   10 %; and the noise floor: the standard deviation with which 4 s of data determine the new value
@@ -41,6 +43,8 @@ STEPS = {
                   50.0, {"K_pv": 1.8}),
     "step K_pm (held out)": (dict(schedule={"K_pm": {"kind": "step", "before": 4.0, "after": 2.5, "time": 40.0}}),
                              40.0, {"K_pm": 2.5}),
+    "sigmoid K_pv (rate 1/s)": (dict(schedule={"K_pv": {"kind": "sigmoid", "before": 1.2, "after": 1.8,
+                                                        "midpoint": 50.0, "rate": 1.0}}), 50.0, {"K_pv": 1.8}),
     "switch 4/s^2 -> 8/s^2": (dict(schedule={"K_pv": {"kind": "step", "before": 1.2, "after": 0.6, "time": 45.0},
                                              "K_pm": {"kind": "step", "before": 4.0, "after": 2.0, "time": 45.0}},
                                    switch={"time": 45.0, "controlled_element": "8/s^2"}), 45.0,
@@ -66,6 +70,15 @@ def _step_case(args):
         row["arx"] = [float(np.interp(t_step + a, b.t, vals)) for a in AFTER] if vals.size else [np.nan] * len(AFTER)
         # (recursive ARX reads no gain of a channel with sensor dynamics: K_pm is nan there)
         # the noise floor: the start's information per second, 4 s of it
+        if "sigmoid" in name:  # Zaal's sigmoid fit of the same record, for comparison
+            from pilotsim.identify import identify
+            from pilotsim.schedule import sigmoid_parts
+
+            fit = identify(rec, time_varying=[p])
+            e = fit.estimates
+            s_of = [float(sigmoid_parts(np.array([t_step + a]), e[f"{p}.midpoint"], e[f"{p}.rate"])[0][0])
+                    for a in AFTER]
+            row["sigmoid fit"] = [e[f"{p}.before"] + (e[f"{p}.after"] - e[f"{p}.before"]) * x for x in s_of]
         row["floor4"] = float(res.start.std_errors_robust[p] * np.sqrt(res.start.window / 4.0))
         row["jump"] = any(j.parameter == p and abs(j.t - t_step) <= 2.0 for j in res.jumps)
         row["other_jumps"] = sum(1 for j in res.jumps if not (j.parameter in new and abs(j.t - t_step) <= 2.0))
@@ -85,7 +98,9 @@ def run_steps(n: int, workers: int, ratio: float) -> None:
                   f"({100 * np.mean([r[0][p]['floor4'] for r in rows]) / value:.0f} % of the new value)")
             print(f"    a jump found in {p} within 2 s of the change: {np.mean([r[0][p]['jump'] for r in rows]):.2f}; "
                   f"other jumps per record {np.mean([r[0][p]['other_jumps'] for r in rows]):.2f}")
-            for kind in ("smoothed", "filtered", "arx"):
+            for kind in ("smoothed", "filtered", "arx", "sigmoid fit"):
+                if kind not in rows[0][0][p]:
+                    continue
                 a = np.array([r[0][p][kind] for r in rows])  # (n, len(AFTER))
                 within = np.abs(a - value) <= 0.1 * value
                 if not np.any(np.isfinite(a)):

@@ -7,7 +7,7 @@ import functools
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import click
 from pydantic import ValidationError
@@ -30,6 +30,20 @@ def _errors(fn):
             raise click.ClickException(describe_validation_error(exc)) from None
 
     return wrapper
+
+
+def _show(as_json: Any, print_table: Callable[[], None], out_dir: str | None,
+          write_report: Callable[[str], Any]) -> None:
+    """A result on the terminal (``as_json``: the JSON to print instead of the table) and, where
+    ``out_dir`` is given, its report folder written and named."""
+    if as_json is not None:
+        click.echo(json.dumps(as_json))
+    else:
+        print_table()
+    if out_dir:
+        path = write_report(out_dir)
+        if as_json is None:
+            click.echo(f"wrote {path}")
 
 
 def parse_value(text: str) -> Any:
@@ -307,16 +321,10 @@ def diagnose(data, model, effects, alpha, max_steps, window, group, controlled_e
                                motion=motion, progress=status.update)
     for message in result.warnings:
         click.echo(f"warning: {message}", err=True)
-    if as_json:
-        click.echo(json.dumps(result.to_json()))
-    else:
-        console.print_diagnosis(result)
-    if out_dir:
-        from pilotsim.report.diagnosis import write_diagnosis_report
+    from pilotsim.report.diagnosis import write_diagnosis_report
 
-        path = write_diagnosis_report(result, out_dir)
-        if not as_json:
-            click.echo(f"wrote {path}")
+    _show(result.to_json() if as_json else None, lambda: console.print_diagnosis(result), out_dir,
+          lambda out: write_diagnosis_report(result, out))
 
 
 @cli.command()
@@ -526,16 +534,10 @@ def track(data, model, parameters, window, group, block, baseline, max_jumps, co
     result = track_record(record, model, parameters=names, window=window, block=block, baseline=baseline,
                           max_jumps=max_jumps, controlled_element=controlled_element, stick_gain=stick_gain,
                           file=str(data))
-    if as_json:
-        click.echo(json.dumps(json_ready(result.model_dump())))
-    else:
-        console.print_track(result)
-    if output:
-        from pilotsim.report.track import write_track_report
+    from pilotsim.report.track import write_track_report
 
-        path = write_track_report(result, output)
-        if not as_json:
-            click.echo(f"wrote {path}")
+    _show(json_ready(result.model_dump()) if as_json else None, lambda: console.print_track(result), output,
+          lambda out: write_track_report(result, out))
 
 
 def main() -> None:
