@@ -18,8 +18,11 @@ walks' variances q are chosen afterwards with the jumps held (:mod:`pilotsim.tra
        S = S_k + J e_i e_i',   b = eta_k - L_k m_k;
 
 2. each candidate's J is searched on a grid from the walk's own step variance to the square of the
-   parameter's range, the best refined by Brent's search;
-3. the best candidate is kept if twice its log-likelihood gain exceeds :func:`threshold`: the
+   parameter's range; at the best candidate's block every parameter's J is then chosen by maximum
+   likelihood, coordinate-wise (Brent's search, ``SWEEPS`` sweeps): a change of strategy may move
+   several parameters at once, and a single one can stand in for another (a jump of the lead T_L
+   for one of K_pv, measured at a controlled-element switch);
+3. the jump is kept if twice its log-likelihood gain exceeds :func:`threshold`: the
    chi-square(1) quantile at 1 - 2 x 0.05 / (blocks x parameters), a 5 % family-wise level over every
    place a jump could be (a variance at its boundary of zero gains half a chi-square(1) under no
    jump; Bonferroni over the places);
@@ -42,16 +45,16 @@ from pilotsim.track import kalman
 MAX_JUMPS = 4
 ALPHA = 0.05  # family-wise false-jump level over every block and parameter
 GRID = 24  # values of J per candidate, log-spaced
+SWEEPS = 3  # coordinate-wise sweeps over the parameters' variances at a chosen block
 
 
 @dataclass(frozen=True)
 class Jump:
-    """A jump: into block ``k``, of the parameter of index ``i``, its extra variance and twice the
-    log-likelihood it gained."""
+    """A jump into block ``k``: the extra variance of each parameter's step there (``variances``,
+    (n,); zero: that parameter does not jump) and twice the log-likelihood it gained."""
 
     k: int
-    i: int
-    variance: float
+    variances: np.ndarray
     lr: float
 
 
@@ -114,13 +117,29 @@ def best_jump(result: kalman.Pass, lin: kalman.Linearised, Q: np.ndarray, r: flo
             best = (float(g[at, step]), i, int(at))
     if best is None or best[0] <= 0:
         return None
-    _, i, k = best
+    _, first, k = best
+    # the block is chosen; every parameter's variance there by maximum likelihood, coordinate-wise (a change
+    # of strategy may move several parameters at once: a greedy single parameter can stand in for another)
+    J = np.zeros(n)
 
-    def neg(log_j: float) -> float:
-        Sx = S[k].copy()
-        Sx[i, i] += np.exp(log_j)
-        return -float(log_density_term(Sx, Lk[k], b[k]) - base[k])
+    def gain(values: np.ndarray) -> float:
+        Sx = S[k] + np.diag(values)
+        return float(log_density_term(Sx, Lk[k], b[k]) - base[k])
 
-    lo = np.log(np.maximum(np.min(Q[1:, i]), 1e-300))
-    opt = minimize_scalar(neg, bounds=(lo, 2 * np.log(span[i])), method="bounded", options={"xatol": 0.02})
-    return Jump(k + 1, i, float(np.exp(opt.x)), -2 * float(opt.fun))
+    for sweep in range(SWEEPS):
+        for i in ([first] + [j for j in range(n) if j != first]) if sweep == 0 else range(n):
+            lo = np.log(np.maximum(np.min(Q[1:, i]), 1e-300))
+            hi = 2 * np.log(span[i])
+            if not hi > lo:
+                continue
+
+            def neg(log_j: float, i: int = i) -> float:
+                trial = J.copy()
+                trial[i] = np.exp(log_j)
+                return -gain(trial)
+
+            opt = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
+            without = J.copy()
+            without[i] = 0.0
+            J[i] = float(np.exp(opt.x)) if -float(opt.fun) > gain(without) else 0.0
+    return Jump(k + 1, J, 2 * gain(J))

@@ -22,7 +22,7 @@ from pilotsim.track.noise import NoiseModel, fit_noise
 from pilotsim.track.result import JumpRecord, ParameterTrace, TrackResult
 
 BLOCK = 0.2  # s: the filter's time step (parameters are constant within a block)
-PRIOR_SECONDS = 1.0  # the start's spread: the time-invariant estimate as certain as 1 s of data make it
+PRIOR_SECONDS = 0.2  # the start's spread: the time-invariant estimate as certain as one block of data make it
 RHO_RANGE = (1e-2, 1e3)  # the common search: a random walk of rho standard errors over the window
 Q_RANGE = (1e-4, 1e4)  # each parameter's: sqrt(q T) between these multiples of its standard error
 R_FLOOR = 1e-12  # the smallest measurement noise, as a share of var(u)
@@ -157,7 +157,7 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
             jump = jumps.best_jump(res, lin, q_flat * dt + extra, r, span)
             if jump is None or jump.lr <= limit:
                 break
-            extra[jump.k, jump.i] += jump.variance
+            extra[jump.k] += jump.variances
             found.append(jump)
     res0 = float(common.fun)
     q = choose_q(q, 50)  # then the walk's variance per parameter, the jumps held
@@ -187,8 +187,8 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
         file=file, model=pm.name, parameters=names, t=t.tolist(), block=dt,
         smoothed=traces(res.m_smooth, res.P_smooth), filtered=traces(res.m_filt, res.P_filt),
         process_noise={n: float(v) for n, v in zip(names, q)},
-        jumps=[JumpRecord(parameter=names[j.i], t=float(t[j.k] - dt / 2), std=float(np.sqrt(j.variance)),
-                          lr=j.lr) for j in found], jump_threshold=float(jumps.threshold(K - 1, len(names))),
+        jumps=[JumpRecord(parameter=names[i], t=float(t[j.k] - dt / 2), std=float(np.sqrt(v)), lr=j.lr)
+               for j in found for i, v in enumerate(j.variances) if v > 0], jump_threshold=float(jumps.threshold(K - 1, len(names))),
         walk_per_window={n: float(np.sqrt(v * T / s2)) for n, v, s2 in zip(names, q, var)},
         band_factor={n: float(v) for n, v in zip(names, factor)},
         noise_order=noise.order, noise_variance=float(r), loglik=res.loglik, loglik_constant=float(ti),
