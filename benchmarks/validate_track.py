@@ -81,7 +81,7 @@ def _step_case(args):
             row["sigmoid fit"] = [e[f"{p}.before"] + (e[f"{p}.after"] - e[f"{p}.before"]) * x for x in s_of]
         row["floor4"] = float(res.start.std_errors_robust[p] * np.sqrt(res.start.window / 4.0))
         row["jump"] = any(j.parameter == p and abs(j.t - t_step) <= 2.0 for j in res.jumps)
-        row["other_jumps"] = sum(1 for j in res.jumps if not (j.parameter in new and abs(j.t - t_step) <= 2.0))
+        row["other_jumps"] = len({round(j.t, 3) for j in res.jumps if abs(j.t - t_step) > 2.0})  # jumps elsewhere
         out[p] = row
     return out, res.seconds
 
@@ -97,7 +97,7 @@ def run_steps(n: int, workers: int, ratio: float) -> None:
             print(f"  {p} -> {value}; noise floor of 4 s of data: sd {np.mean([r[0][p]['floor4'] for r in rows]):.3f} "
                   f"({100 * np.mean([r[0][p]['floor4'] for r in rows]) / value:.0f} % of the new value)")
             print(f"    a jump found in {p} within 2 s of the change: {np.mean([r[0][p]['jump'] for r in rows]):.2f}; "
-                  f"other jumps per record {np.mean([r[0][p]['other_jumps'] for r in rows]):.2f}")
+                  f"jumps more than 2 s away per record {np.mean([r[0][p]['other_jumps'] for r in rows]):.2f}")
             for kind in ("smoothed", "filtered", "arx", "sigmoid fit"):
                 if kind not in rows[0][0][p]:
                     continue
@@ -111,8 +111,9 @@ def run_steps(n: int, workers: int, ratio: float) -> None:
                       f"{abs(mean[2] - value) <= 0.1 * value}")
 
 
-def _coverage_case(seed):
-    rec = simulate(RunConfig(seed=8000 + seed))
+def _coverage_case(args):
+    seed, ratio = args
+    rec = simulate(RunConfig(seed=8000 + seed, remnant_ratio=ratio))
     res = track(rec)
     cov = {}
     for kind in ("smoothed", "filtered"):
@@ -127,11 +128,11 @@ def _coverage_case(seed):
     return cov, nm, arx, sd, len(res.jumps)
 
 
-def run_coverage(n: int, workers: int) -> None:
+def run_coverage(n: int, workers: int, ratio: float) -> None:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(workers) as ex:
-        rows = list(ex.map(_coverage_case, range(n)))
-    print(f"\ntime-invariant records: {n}, {time.perf_counter() - t0:.0f} s; records with a (false) jump: "
+        rows = list(ex.map(_coverage_case, [(s, ratio) for s in range(n)]))
+    print(f"\ntime-invariant records (remnant {ratio:g}): {n}, {time.perf_counter() - t0:.0f} s; records with a (false) jump: "
           f"{np.mean([r[4] > 0 for r in rows]):.3f}")
     for kind in ("smoothed", "filtered"):
         print(f"  {kind} 95 % band covers the truth (share of blocks; +- se over records):")
@@ -169,14 +170,14 @@ def main() -> None:
     ap.add_argument("--coverage", type=int, default=0)
     ap.add_argument("--speed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=os.cpu_count())
-    ap.add_argument("--remnant-ratio", type=float, default=0.2, help="of the --step cases (default 0.2)")
+    ap.add_argument("--remnant-ratio", type=float, default=0.2, help="of every record (default 0.2)")
     args = ap.parse_args()
     if args.speed:
         run_speed(args.speed)
     if args.step:
         run_steps(args.step, args.workers, args.remnant_ratio)
     if args.coverage:
-        run_coverage(args.coverage, args.workers)
+        run_coverage(args.coverage, args.workers, args.remnant_ratio)
 
 
 if __name__ == "__main__":
