@@ -69,6 +69,8 @@ class TrackResult(BaseModel):
       :mod:`pilotsim.track`); ``noise_order``, ``noise_variance``: the whitening AR model
     - ``loglik``: the log-likelihood at the chosen process noise; ``loglik_constant``: at the
       smallest (every parameter constant)
+    - ``evaluations``: filter (and smoother) passes made; ``seconds``: the whole track, the start's fit
+      and the baseline included
     - ``start``: the time-invariant fit the tracker starts from and is linearised at
     """
 

@@ -4,6 +4,7 @@ shape of the change (the method: :mod:`pilotsim.track`)."""
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -15,7 +16,7 @@ from pilotsim.errors import PilotsimError
 from pilotsim.identify import Problem, identify, one_blas_thread
 from pilotsim.models import PilotModel
 from pilotsim.plant import plant_of
-from pilotsim.records import DataRecord
+from pilotsim.records import DataRecord, FitResult
 from pilotsim.track import jumps, kalman
 from pilotsim.track.linearized import Basis, basis, block_moments
 from pilotsim.track.noise import NoiseModel, fit_noise
@@ -68,12 +69,146 @@ def _sandwich_factor(B: Basis, W: np.ndarray, theta0: np.ndarray, r: float, fs: 
     return np.sqrt(np.maximum(robust, 0) / model)
 
 
+@dataclass
+class Setup:
+    """What every filter pass over one record shares: the tracked ``names`` of model ``pm``, the
+    time-invariant ``fit`` and its ``problem``, the basis and its whitened signals ``W``, the blocks'
+    ``moments`` (``samples`` each, ``dt`` s, ``K`` of them over ``T`` s), the noise model and the
+    measurement variance ``r``, the start ``theta0`` with its prior covariance ``P0``, each
+    parameter's time-invariant variance ``var``, and the model linearised at ``lin``."""
+
+    names: list[str]
+    pm: PilotModel
+    fit: FitResult
+    problem: Problem
+    basis: Basis
+    W: np.ndarray
+    moments: np.ndarray
+    samples: int
+    dt: float
+    noise: NoiseModel
+    r: float
+    theta0: np.ndarray
+    P0: np.ndarray
+    var: np.ndarray
+    lin: kalman.Linearised
+    evaluations: int = 0
+
+    @property
+    def K(self) -> int:
+        """Blocks in the window."""
+        return self.moments.shape[0]
+
+    @property
+    def T(self) -> float:
+        """The tracked window, s."""
+        return self.K * self.dt
+
+    def run(self, q: np.ndarray, extra: np.ndarray | None = None, smooth: bool = True) -> kalman.Pass:
+        """One pass with the walks' variances ``q`` per second and the jumps' ``extra`` step variances."""
+        self.evaluations += 1
+        qq = np.asarray(q, float) if extra is None else q[None] + extra / self.dt
+        return kalman.run(self.lin, self.theta0, self.P0, qq, self.r, self.dt, smooth=smooth)
+
+    def relinearise(self, at: np.ndarray) -> None:
+        """The model linearised again, at the trajectory ``at`` (K, n)."""
+        self.lin = kalman.linearise(self.basis, self.moments, self.samples, at)
+
+
+def prepare(record: DataRecord, pm: PilotModel, names: list[str], fit: FitResult, window: float | None,
+            block: float) -> Setup:
+    """The setup of tracking ``names`` of ``pm`` on ``record`` from the time-invariant ``fit``: the
+    basis at the fit, the noise model of its residual, the whitened blocks, the prior."""
+    problem = Problem(record, pm, window)
+    B = basis(problem, pm.vector(fit.estimates, check_bounds=False), names)
+    theta0 = B.reference.copy()
+    noise = fit_noise(B.signals[:, -1] - B.predict(theta0), problem.fs)
+    W = noise.whiten(B.signals)
+    L = max(int(round(block * problem.fs)), 1)
+    moments = block_moments(W, L)
+    K = moments.shape[0]
+    if K < 10:
+        raise PilotsimError(f"the window holds {K} blocks of {L / problem.fs:g} s: too short to track (at least 10)")
+    dt = L / problem.fs
+    r = max(noise.variance, R_FLOOR * problem.u_var)  # a noise-free record: its rounding, not zero
+    lin = kalman.linearise(B, moments, L, np.repeat(theta0[None], K, axis=0))
+    try:
+        cov = np.linalg.inv(lin.hth.sum(axis=0) / r)
+    except np.linalg.LinAlgError:
+        raise PilotsimError("the tracked parameters are not identifiable from this record (singular information); "
+                            "track fewer of them") from None
+    var = np.diag(cov)
+    if not np.all(var > 0):
+        raise PilotsimError("the tracked parameters are not identifiable from this record; track fewer of them")
+    return Setup(names, pm, fit, problem, B, W, moments, L, dt, noise, r, theta0, cov * (K * dt / PRIOR_SECONDS),
+                 var, lin)
+
+
+@dataclass
+class NoiseChoice:
+    """The process noise chosen: the walks' variances ``q`` per second, the jumps found and their
+    step variances ``extra`` (K, n), and the log-likelihood search's bounds of log q."""
+
+    q: np.ndarray
+    extra: np.ndarray
+    found: list[jumps.Jump] = field(default_factory=list)
+    bounds: list[tuple[float, float]] = field(default_factory=list)
+
+
+def choose_noise(setup: Setup, max_jumps: int, progress: Progress | None = None) -> NoiseChoice:
+    """The process noise by maximum likelihood (the method: :mod:`pilotsim.track`): a common scale
+    first, then sudden changes against constant parameters (:mod:`pilotsim.track.jumps`), then
+    each walk's variance by L-BFGS-B with the jumps held, again after linearising at the smoothed
+    trajectory. ``setup`` is left linearised there."""
+    var, T, K, n = setup.var, setup.T, setup.K, len(setup.names)
+    if progress:
+        progress("choosing the process noise by maximum likelihood")
+    common = minimize_scalar(lambda log_rho: -setup.run(np.exp(2 * log_rho) * var / T, smooth=False).loglik,
+                             bounds=tuple(np.log(RHO_RANGE)), method="bounded",
+                             options={"xatol": 0.3})  # a start for the per-parameter search
+    bounds = list(zip(np.log(Q_RANGE[0] ** 2 * var / T), np.log(Q_RANGE[1] ** 2 * var / T)))
+    lower = np.exp([b[0] for b in bounds])
+    choice = NoiseChoice(np.clip(np.exp(2 * float(common.x)) * var / T, lower, np.exp([b[1] for b in bounds])),
+                         np.zeros((K, n)), bounds=bounds)
+    scale = max(abs(float(common.fun)), 1.0)
+
+    def nll(log_q: np.ndarray) -> tuple[float, np.ndarray]:
+        q = np.exp(log_q)
+        res = setup.run(q, choice.extra)
+        return -res.loglik, -kalman.gradient_log_q(res, q, setup.dt, choice.extra if choice.found else None)
+
+    def choose_q(iterations: int) -> None:
+        # the log-likelihood to 0.01 (its differences of interest are of order 1)
+        opt = minimize(nll, np.log(choice.q), jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": iterations, "ftol": 0.01 / scale, "gtol": 1e-3})
+        choice.q = np.exp(opt.x)
+
+    if max_jumps:  # sudden changes first, against constant parameters (pilotsim.track.jumps)
+        if progress:
+            progress("looking for sudden changes")
+        pm = setup.pm
+        span = np.array([pm.upper[pm.index[name]] - pm.lower[pm.index[name]] for name in setup.names])
+        limit = jumps.threshold(K - 1, n)
+        for _ in range(max_jumps):
+            res = setup.run(lower, choice.extra)
+            jump = jumps.best_jump(res, setup.lin, lower * setup.dt + choice.extra, setup.r, span)
+            if jump is None or jump.lr <= limit:
+                break
+            choice.extra[jump.k] += jump.variances
+            choice.found.append(jump)
+    choose_q(50)  # then the walk's variance per parameter, the jumps held
+    res = setup.run(choice.q, choice.extra)
+    assert res.m_smooth is not None
+    setup.relinearise(res.m_smooth)  # the iterated extended smoother
+    choose_q(20)
+    return choice
+
+
 @one_blas_thread()
 def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, parameters: Sequence[str] | None = None,
           window: float | None = None, block: float = BLOCK, controlled_element: str | None = None,
           stick_gain: float | None = None, baseline: bool = True, max_jumps: int = jumps.MAX_JUMPS,
-          file: str = "",
-          progress: Progress | None = None) -> TrackResult:
+          file: str = "", progress: Progress | None = None) -> TrackResult:
     """Track ``parameters`` (default: all of the model's) of a linear ``model`` over ``record``'s
     measurement window (the method: :mod:`pilotsim.track`). Returns the smoothed trajectory (every
     block's estimate from the whole record) and the filtered one (from the data up to that block),
@@ -89,88 +224,14 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
     if progress:
         progress("fitting the time-invariant model (the start)")
     fit = identify(record, pm, window=window, controlled_element=plant.expression, stick_gain=plant.stick_gain)
-    problem = Problem(record, pm, window)
-    theta_full = pm.vector(fit.estimates, check_bounds=False)
-    B = basis(problem, theta_full, names)
-    theta0 = B.reference.copy()
-    noise = fit_noise(B.signals[:, -1] - B.predict(theta0), problem.fs)
-    W = noise.whiten(B.signals)
-    L = max(int(round(block * problem.fs)), 1)
-    moments = block_moments(W, L)
-    K = moments.shape[0]
-    if K < 10:
-        raise PilotsimError(f"the window holds {K} blocks of {L / problem.fs:g} s: too short to track (at least 10)")
-    dt = L / problem.fs
-    T = K * dt
-    r = max(noise.variance, R_FLOOR * problem.u_var)  # a noise-free record: its rounding, not zero
-    lin = kalman.linearise(B, moments, L, np.repeat(theta0[None], K, axis=0))
-    try:
-        cov = np.linalg.inv(lin.hth.sum(axis=0) / r)
-    except np.linalg.LinAlgError:
-        raise PilotsimError("the tracked parameters are not identifiable from this record (singular information); "
-                            "track fewer of them") from None
-    var = np.diag(cov)
-    if not np.all(var > 0):
-        raise PilotsimError("the tracked parameters are not identifiable from this record; track fewer of them")
-    P0 = cov * (T / PRIOR_SECONDS)
-    if progress:
-        progress("choosing the process noise by maximum likelihood")
-    evaluations = 0
-
-    def nll_common(log_rho: float) -> float:
-        nonlocal evaluations
-        evaluations += 1
-        q = np.exp(2 * log_rho) * var / T
-        return -kalman.run(lin, theta0, P0, q, r, dt, smooth=False).loglik
-
-    common = minimize_scalar(nll_common, bounds=tuple(np.log(RHO_RANGE)), method="bounded",
-                             options={"xatol": 0.3})  # a start for the per-parameter search
-    q = np.exp(2 * float(common.x)) * var / T
-    bounds = list(zip(np.log(Q_RANGE[0] ** 2 * var / T), np.log(Q_RANGE[1] ** 2 * var / T)))
-    q = np.clip(q, np.exp([b[0] for b in bounds]), np.exp([b[1] for b in bounds]))
-
-    extra = np.zeros((K, len(names)))  # the jumps' variances per step (pilotsim.track.jumps)
-
-    def nll(log_q: np.ndarray) -> tuple[float, np.ndarray]:
-        nonlocal evaluations
-        evaluations += 1
-        qq = np.exp(log_q)
-        res = kalman.run(lin, theta0, P0, qq[None] + extra / dt, r, dt)
-        return -res.loglik, -kalman.gradient_log_q(res, qq, dt, extra if found else None)
-
-    def choose_q(start: np.ndarray, iterations: int) -> np.ndarray:
-        # the log-likelihood to 0.01 (its differences of interest are of order 1)
-        opt = minimize(nll, np.log(start), jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": iterations, "ftol": 0.01 / max(abs(res0), 1.0), "gtol": 1e-3})
-        return np.exp(opt.x)
-
-    found: list[jumps.Jump] = []
-    if max_jumps:  # sudden changes first, against constant parameters (pilotsim.track.jumps)
-        if progress:
-            progress("looking for sudden changes")
-        span = np.array([pm.upper[pm.index[n]] - pm.lower[pm.index[n]] for n in names])
-        limit = jumps.threshold(K - 1, len(names))
-        q_flat = np.exp([b[0] for b in bounds])
-        for _ in range(max_jumps):
-            evaluations += 1
-            res = kalman.run(lin, theta0, P0, q_flat[None] + extra / dt, r, dt)
-            jump = jumps.best_jump(res, lin, q_flat * dt + extra, r, span)
-            if jump is None or jump.lr <= limit:
-                break
-            extra[jump.k] += jump.variances
-            found.append(jump)
-    res0 = float(common.fun)
-    q = choose_q(q, 50)  # then the walk's variance per parameter, the jumps held
-    res = kalman.run(lin, theta0, P0, q[None] + extra / dt, r, dt)
-    assert res.m_smooth is not None
-    lin = kalman.linearise(B, moments, L, res.m_smooth)  # the iterated extended smoother
-    q = choose_q(q, 20)
-    res = kalman.run(lin, theta0, P0, q[None] + extra / dt, r, dt)
-    ti = kalman.run(lin, theta0, P0, np.exp([b[0] for b in bounds]), r, dt, smooth=False).loglik
-    factor = _sandwich_factor(B, W, theta0, r, problem.fs)
+    setup = prepare(record, pm, names, fit, window, block)
+    choice = choose_noise(setup, max_jumps, progress)
+    res = setup.run(choice.q, choice.extra)
+    constant = setup.run(np.exp([b[0] for b in choice.bounds]), smooth=False).loglik
+    factor = _sandwich_factor(setup.basis, setup.W, setup.theta0, setup.r, setup.problem.fs)
     assert res.m_smooth is not None and res.P_smooth is not None
-    t0 = float(record.t[0]) + (problem.start + noise.order) / problem.fs
-    t = t0 + (np.arange(K) + 0.5) * dt
+    dt, K, problem = setup.dt, setup.K, setup.problem
+    t = float(record.t[0]) + (problem.start + setup.noise.order) / problem.fs + (np.arange(K) + 0.5) * dt
 
     def traces(m: np.ndarray, P: np.ndarray) -> dict[str, ParameterTrace]:
         sd = np.sqrt(np.maximum(np.einsum("kii->ki", P), 0)) * factor
@@ -186,14 +247,15 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
     return TrackResult(
         file=file, model=pm.name, parameters=names, t=t.tolist(), block=dt,
         smoothed=traces(res.m_smooth, res.P_smooth), filtered=traces(res.m_filt, res.P_filt),
-        process_noise={n: float(v) for n, v in zip(names, q)},
+        process_noise={n: float(v) for n, v in zip(names, choice.q)},
         jumps=[JumpRecord(parameter=names[i], t=float(t[j.k] - dt / 2), std=float(np.sqrt(v)), lr=j.lr)
-               for j in found for i, v in enumerate(j.variances) if v > 0], jump_threshold=float(jumps.threshold(K - 1, len(names))),
-        walk_per_window={n: float(np.sqrt(v * T / s2)) for n, v, s2 in zip(names, q, var)},
+               for j in choice.found for i, v in enumerate(j.variances) if v > 0],
+        jump_threshold=jumps.threshold(K - 1, len(names)),
+        walk_per_window={n: float(np.sqrt(v * setup.T / s2)) for n, v, s2 in zip(names, choice.q, setup.var)},
         band_factor={n: float(v) for n, v in zip(names, factor)},
-        noise_order=noise.order, noise_variance=float(r), loglik=res.loglik, loglik_constant=float(ti),
-        evaluations=evaluations, start=fit, baseline=arx, seconds=time.perf_counter() - t_start,
+        noise_order=setup.noise.order, noise_variance=float(setup.r), loglik=res.loglik, loglik_constant=float(constant),
+        evaluations=setup.evaluations, start=fit, baseline=arx, seconds=time.perf_counter() - t_start,
         controlled_element=plant.expression, stick_gain=plant.stick_gain)
 
 
-__all__ = ["BLOCK", "NoiseModel", "track"]
+__all__ = ["BLOCK", "NoiseChoice", "Setup", "choose_noise", "prepare", "track"]
