@@ -13,7 +13,7 @@ from pilotsim.plot.sweep import band_means, bias_and_spread, forcing_magnitudes,
 _LAZY = {"diagnosis": ("diagnosis", ""), "diagnosis_traces": ("diagnosis", "traces"),
          "diagnosis_spectra": ("diagnosis", "residual_spectra"), "diagnosis_evidence": ("diagnosis", "evidence"),
          "study": ("study", ""), "study_measure": ("study", "measure"), "study_bode": ("study", "group_bode"),
-         "study_margins": ("study", "margins"), "track": ("track", "trajectories")}
+         "study_margins": ("study", "margins"), "track": ("tracking", "trajectories")}
 
 __all__ = ["PlotFigure", "axes_grid", "bode", "bode_comparison", "open_loop", "png", *_LAZY]
 __all__ += ["band_means", "bias_and_spread", "forcing_magnitudes", "histograms", "time_traces"]  # a sweep's figures

@@ -12,7 +12,7 @@ import numpy as np
 
 from pilotsim.files import write_folder
 from pilotsim.plot import png
-from pilotsim.plot.track import trajectories
+from pilotsim.plot.tracking import trajectories
 from pilotsim.records import json_ready
 from pilotsim.report.html import Figure, escape, folder_files, page, table
 from pilotsim.track.result import TrackResult

@@ -96,10 +96,11 @@ def rls_arx(record: DataRecord, model: PilotModel, estimates: Mapping[str, float
     if model.nm is not None:
         disc = a1 * a1 - 4 * a2
         z = (-a1 + np.sqrt(disc.astype(complex))) / 2
-        s = np.log(z) * fs
-        pair = disc < 0
-        omega = np.where(pair, np.abs(s), np.nan)
-        zeta = np.where(pair, -s.real / np.abs(s), np.nan)
+        pair = (disc < 0) & (np.abs(z) > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):  # real or zero roots: no omega, zeta (nan)
+            s = np.log(np.where(pair, z, 1.0)) * fs
+            omega = np.where(pair, np.abs(s), np.nan)
+            zeta = np.where(pair, -s.real / np.abs(s), np.nan)
         values[model.nm[0]] = [None if not np.isfinite(v) else float(v) for v in omega]
         values[model.nm[1]] = [None if not np.isfinite(v) else float(v) for v in zeta]
     a_dc = 1 + a1 + a2

@@ -27,6 +27,8 @@ PRIOR_SECONDS = 0.2  # the start's spread: the time-invariant estimate as certai
 RHO_RANGE = (1e-2, 1e3)  # the common search: a random walk of rho standard errors over the window
 Q_RANGE = (1e-4, 1e4)  # each parameter's: sqrt(q T) between these multiples of its standard error
 R_FLOOR = 1e-12  # the smallest measurement noise, as a share of var(u)
+RELINEARISE = 6  # at most this many linearisations at the smoothed trajectory
+SETTLED = 0.01  # ... until it moves by less than this share of its standard deviation
 NW_LAG = 2.0  # s: the Newey-West lag of the band's sandwich factor (as identify's robust errors)
 Progress = Callable[[str], None]
 
@@ -158,8 +160,8 @@ class NoiseChoice:
 def choose_noise(setup: Setup, max_jumps: int, progress: Progress | None = None) -> NoiseChoice:
     """The process noise by maximum likelihood (the method: :mod:`pilotsim.track`): a common scale
     first, then sudden changes against constant parameters (:mod:`pilotsim.track.jumps`), then
-    each walk's variance by L-BFGS-B with the jumps held, again after linearising at the smoothed
-    trajectory. ``setup`` is left linearised there."""
+    each walk's variance by L-BFGS-B with the jumps held, and again once the model is linearised at
+    the smoothed trajectory (repeated until it settles). ``setup`` is left linearised there."""
     var, T, K, n = setup.var, setup.T, setup.K, len(setup.names)
     if progress:
         progress("choosing the process noise by maximum likelihood")
@@ -197,9 +199,13 @@ def choose_noise(setup: Setup, max_jumps: int, progress: Progress | None = None)
             choice.extra[jump.k] += jump.variances
             choice.found.append(jump)
     choose_q(50)  # then the walk's variance per parameter, the jumps held
-    res = setup.run(choice.q, choice.extra)
-    assert res.m_smooth is not None
-    setup.relinearise(res.m_smooth)  # the iterated extended smoother
+    for _ in range(RELINEARISE):  # the iterated extended smoother: linearised at its own trajectory
+        res = setup.run(choice.q, choice.extra)
+        assert res.m_smooth is not None and res.P_smooth is not None
+        moved = np.max(np.abs(res.m_smooth - setup.lin.at) / np.sqrt(np.einsum("kii->ki", res.P_smooth)))
+        setup.relinearise(res.m_smooth)
+        if moved < SETTLED:
+            break
     choose_q(20)
     return choice
 
