@@ -80,7 +80,7 @@ def _step_case(args):
                     for a in AFTER]
             row["sigmoid fit"] = [e[f"{p}.before"] + (e[f"{p}.after"] - e[f"{p}.before"]) * x for x in s_of]
         row["floor4"] = float(res.start.std_errors_robust[p] * np.sqrt(res.start.window / 4.0))
-        row["jump"] = any(j.parameter == p and abs(j.t - t_step) <= 2.0 for j in res.jumps)
+        row["jump"] = any(p in j.changes and abs(j.t - t_step) <= 2.0 for j in res.jumps)
         row["other_jumps"] = len({round(j.t, 3) for j in res.jumps if abs(j.t - t_step) > 2.0})  # jumps elsewhere
         out[p] = row
     return out, res.seconds

@@ -534,6 +534,8 @@ def track(data, model, parameters, window, group, block, baseline, max_jumps, co
     result = track_record(record, model, parameters=names, window=window, block=block, baseline=baseline,
                           max_jumps=max_jumps, controlled_element=controlled_element, stick_gain=stick_gain,
                           file=str(data))
+    for message in result.warnings:
+        click.echo(f"warning: {message}", err=True)
     from pilotsim.report.track import write_track_report
 
     _show(json_ready(result.model_dump()) if as_json else None, lambda: console.print_track(result), output,

@@ -285,7 +285,8 @@ def print_track(result: "TrackResult") -> None:
     line = (f"log-likelihood {result.loglik:.1f} (constant parameters: {result.loglik_constant:.1f}), whitening AR "
             f"order {result.noise_order}, {result.evaluations} filter passes, {result.seconds:.2f} s")
     for jump in result.jumps:
-        line += f"; a sudden change of {jump.parameter} at {jump.t:.1f} s (LR {jump.lr:.0f} > {result.jump_threshold:.1f})"
+        moved = ", ".join(f"{name} {c.before:.3g} -> {c.after:.3g}" for name, c in jump.changes.items())
+        line += f"; a sudden change at {jump.t:.1f} s: {moved} (LR {jump.single:.0f} > {result.jump_threshold:.1f})"
     if result.baseline is not None:
         line += f"; recursive-ARX baseline memory {result.baseline.memory:g} s"
     console.print(line)

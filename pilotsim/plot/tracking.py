@@ -25,18 +25,22 @@ def trajectories(result: TrackResult, ax: Any = None, truth: dict[str, Any] | No
         a.plot(t, v, color="C0", lw=1.4)
         a.plot(t, f.value, color="C1", lw=0.8, ls="--", label="filtered")
         a.axhline(result.start.estimates[name], color="0.4", lw=0.8, ls=":", label="time-invariant fit")
+        lows, highs = [np.nanmin(v - 4 * sd), np.nanpercentile(f.value, 2)], [np.nanmax(v + 4 * sd),
+                                                                           np.nanpercentile(f.value, 98)]
         if result.baseline is not None and name in result.baseline.values:
             vals = np.array([np.nan if x is None else x for x in result.baseline.values[name]], float)
             a.plot(result.baseline.t, vals, color="C2", lw=0.7, alpha=0.8, label="recursive ARX")
-            lo = min(np.nanmin(v - 4 * sd), np.nanpercentile(vals, 10)) if np.any(np.isfinite(vals)) else None
-            hi = max(np.nanmax(v + 4 * sd), np.nanpercentile(vals, 90)) if np.any(np.isfinite(vals)) else None
-            if lo is not None and hi is not None:  # the baseline's widest excursions clipped
-                a.set_ylim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
+            if np.any(np.isfinite(vals)):
+                lows.append(np.nanpercentile(vals, 10))
+                highs.append(np.nanpercentile(vals, 90))
+        lo, hi = min(lows), max(highs)  # the filter's first seconds and the baseline's widest excursions clipped
+        if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+            a.set_ylim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
         if truth and name in truth:
             tt, tv = truth[name]
             a.plot(tt, tv, color="k", lw=1.0, label="truth (simulation)")
         for jump in result.jumps:
-            if jump.parameter == name:
+            if name in jump.changes:
                 a.axvline(jump.t, color="C3", lw=0.8, ls="-.", label="sudden change")
         unit = result.start.units.get(name, "")
         a.set_ylabel(f"{name}" + (f", {unit}" if unit and unit != "-" else ""))

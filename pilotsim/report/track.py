@@ -45,13 +45,16 @@ def write_track_report(result: TrackResult, out_dir: str | os.PathLike[str]) -> 
     base = result.baseline
     arx = ("" if base is None else
            f"<p>Recursive-ARX baseline: forgetting factor {base.forgetting:.5f} (memory {base.memory:g} s, the "
-           f"smallest one-step prediction error), {base.fs:g} Hz, delays {escape(base.delays)} samples.</p>")
+           f"smallest one-step prediction error), {base.fs:g} Hz, delays "
+           f"{escape(', '.join(f'{k} {v}' for k, v in base.delays.items()))} samples.</p>")
     jumps = ("<p>No sudden change passed the threshold "
              f"(2 x log-likelihood gain &gt; {result.jump_threshold or 0:.1f}).</p>" if not result.jumps else
-             "<p>Sudden changes:</p>" + table(["parameter", "t, s", "std of the step", "2 x log-likelihood gain"],
-                                              [[j.parameter, f"{j.t:.2f}", f"{j.std:.3g}", f"{j.lr:.1f}"]
-                                               for j in result.jumps]))
-    body = (f"<p>{INTRO}</p><p>File <code>{escape(result.file)}</code>, model <code>{escape(result.model)}</code>, "
+             "<p>Sudden changes (smoothed estimates of the blocks either side, +- std):</p>"
+             + table(["t, s", "parameter", "before", "after", "2 x log-likelihood gain (best parameter alone)"],
+                     [[f"{j.t:.2f}", name, f"{c.before:.4g} ± {c.std_before:.2g}", f"{c.after:.4g} ± {c.std_after:.2g}",
+                       f"{j.lr:.1f} ({j.single:.1f})"] for j in result.jumps for name, c in j.changes.items()]))
+    notes = "".join(f'<p class="warning">warning: {escape(w)}</p>' for w in result.warnings)
+    body = (notes + f"<p>{INTRO}</p><p>File <code>{escape(result.file)}</code>, model <code>{escape(result.model)}</code>, "
             f"{len(result.t)} blocks of {result.block:g} s, whitening AR order {result.noise_order}, "
             f"log-likelihood {result.loglik:.1f} (every parameter constant: {result.loglik_constant:.1f}), "
             f"{result.seconds:.2f} s.</p>" + table(HEADER, summary_rows(result)) + jumps + arx)

@@ -15,9 +15,9 @@ recursive-ARX baseline (:mod:`pilotsim.track.arx`) runs on the same data for com
 """
 
 from pilotsim.facade import callable_module
-from pilotsim.track.result import ArxTrack, JumpRecord, ParameterTrace, TrackResult
+from pilotsim.track.result import ArxTrack, JumpRecord, ParameterTrace, StepChange, TrackResult
 from pilotsim.track.tracker import BLOCK, track
 
-__all__ = ["BLOCK", "ArxTrack", "JumpRecord", "ParameterTrace", "TrackResult", "track"]
+__all__ = ["BLOCK", "ArxTrack", "JumpRecord", "ParameterTrace", "StepChange", "TrackResult", "track"]
 
 callable_module(__name__, track)

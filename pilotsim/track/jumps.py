@@ -19,10 +19,12 @@ walks' variances q are chosen afterwards with the jumps held (:mod:`pilotsim.tra
 
 2. each candidate's J is searched on a grid from the walk's own step variance to the square of the
    parameter's range; at the best candidate's block every parameter's J is then chosen by maximum
-   likelihood, coordinate-wise (Brent's search, ``SWEEPS`` sweeps): a change of strategy may move
-   several parameters at once, and a single one can stand in for another (a jump of the lead T_L
-   for one of K_pv, measured at a controlled-element switch);
-3. the jump is kept if twice its log-likelihood gain exceeds :func:`threshold`: the
+   likelihood, coordinate-wise (Brent's search, ``SWEEPS`` sweeps), each kept only where twice what
+   it adds to the others exceeds :func:`add_threshold` (the chi-square(1) quantile at 1 - 2 x 0.05 /
+   parameters: 6.0 for 7): a change of strategy may move several parameters at once, and a single
+   one can stand in for another (a jump of the lead T_L for one of K_pv, measured at a
+   controlled-element switch);
+3. the jump is kept if twice the best single parameter's log-likelihood gain exceeds :func:`threshold`: the
    chi-square(1) quantile at 1 - 2 x 0.05 / (blocks x parameters), a 5 % family-wise level over every
    place a jump could be (a variance at its boundary of zero gains half a chi-square(1) under no
    jump; Bonferroni over the places);
@@ -51,11 +53,13 @@ SWEEPS = 3  # coordinate-wise sweeps over the parameters' variances at a chosen 
 @dataclass(frozen=True)
 class Jump:
     """A jump into block ``k``: the extra variance of each parameter's step there (``variances``,
-    (n,); zero: that parameter does not jump) and twice the log-likelihood it gained."""
+    (n,); zero: that parameter does not jump), twice the log-likelihood it gained (``lr``) and twice
+    what the best single parameter's jump gained alone (``single``: the test of step 3)."""
 
     k: int
     variances: np.ndarray
     lr: float
+    single: float
 
 
 def threshold(blocks: int, parameters: int, alpha: float = ALPHA) -> float:
@@ -119,27 +123,41 @@ def best_jump(result: kalman.Pass, lin: kalman.Linearised, Q: np.ndarray, r: flo
         return None
     _, first, k = best
     # the block is chosen; every parameter's variance there by maximum likelihood, coordinate-wise (a change
-    # of strategy may move several parameters at once: a greedy single parameter can stand in for another)
+    # of strategy may move several parameters at once, and a single one can stand in for another); each
+    # is kept only where it adds significantly to the others (``add_threshold``)
     J = np.zeros(n)
+    extra_limit = add_threshold(n)
 
     def gain(values: np.ndarray) -> float:
-        Sx = S[k] + np.diag(values)
-        return float(log_density_term(Sx, Lk[k], b[k]) - base[k])
+        return float(log_density_term(S[k] + np.diag(values), Lk[k], b[k]) - base[k])
 
-    for sweep in range(SWEEPS):
-        for i in ([first] + [j for j in range(n) if j != first]) if sweep == 0 else range(n):
-            lo = np.log(np.maximum(np.min(Q[1:, i]), 1e-300))
-            hi = 2 * np.log(span[i])
-            if not hi > lo:
-                continue
+    def best_value(i: int) -> float:
+        lo, hi = np.log(np.maximum(np.min(Q[1:, i]), 1e-300)), 2 * np.log(span[i])
+        if not hi > lo:
+            return 0.0
 
-            def neg(log_j: float, i: int = i) -> float:
-                trial = J.copy()
-                trial[i] = np.exp(log_j)
-                return -gain(trial)
+        def neg(log_j: float) -> float:
+            trial = J.copy()
+            trial[i] = np.exp(log_j)
+            return -gain(trial)
 
-            opt = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
+        return float(np.exp(minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 0.02}).x))
+
+    J[first] = best_value(first)
+    single = 2 * gain(J)
+    for _ in range(SWEEPS):
+        for i in range(n):
             without = J.copy()
             without[i] = 0.0
-            J[i] = float(np.exp(opt.x)) if -float(opt.fun) > gain(without) else 0.0
-    return Jump(k + 1, J, 2 * gain(J))
+            J[i] = best_value(i)
+            if 2 * (gain(J) - gain(without)) <= extra_limit:
+                J[i] = 0.0
+    if not np.any(J > 0):  # every parameter's share fell below the bar: the best single one stands alone
+        J[first] = best_value(first)
+    return Jump(k + 1, J, 2 * gain(J), single)
+
+
+def add_threshold(parameters: int, alpha: float = ALPHA) -> float:
+    """What twice the gain of one more parameter's jump at a chosen block must exceed: the chi-square(1)
+    quantile at 1 - 2 alpha / parameters (Bonferroni over the parameters at that block)."""
+    return float(chi2.isf(2 * alpha / parameters, 1))

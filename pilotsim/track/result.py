@@ -22,17 +22,30 @@ class ParameterTrace(BaseModel):
     std: list[float]
 
 
-class JumpRecord(BaseModel):
-    """A sudden change the tracker found (:mod:`pilotsim.track.jumps`): the ``parameter``, the time
-    ``t`` (s, the start of the block it enters), the standard deviation of its step and twice the
-    log-likelihood it gained (``lr``, against the result's ``jump_threshold``)."""
+class StepChange(BaseModel):
+    """One parameter across a sudden change: the smoothed estimates of the blocks either side, with
+    their standard deviations."""
 
     model_config = ConfigDict(extra="forbid")
 
-    parameter: str
+    before: float
+    after: float
+    std_before: float
+    std_after: float
+
+
+class JumpRecord(BaseModel):
+    """A sudden change the tracker found (:mod:`pilotsim.track.jumps`): the time ``t`` (s, the start
+    of the block it enters), the parameters that changed there (``changes``), twice the
+    log-likelihood the change gained (``lr``) and what the best single parameter gained alone
+    (``single``, against the result's ``jump_threshold``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     t: float
-    std: float
+    changes: dict[str, StepChange]
     lr: float
+    single: float
 
 
 class ArxTrack(BaseModel):
@@ -57,6 +70,7 @@ class TrackResult(BaseModel):
     """A tracked run.
 
     - ``t``: the blocks' mid-times (s, the record's clock), ``block`` their length
+    - ``warnings``: the start fit's, a start at its bounds, a trajectory leaving a parameter's bounds
     - ``smoothed``: per parameter, each block's estimate from the whole record and its standard
       deviation (the band is value +- 1.96 std); ``filtered``: from the data up to the block
     - ``process_noise``: each parameter's random-walk variance per second (maximum likelihood);
@@ -79,6 +93,7 @@ class TrackResult(BaseModel):
     file: str = ""
     model: str
     parameters: list[str]
+    warnings: list[str] = []
     t: list[float]
     block: float
     smoothed: dict[str, ParameterTrace]
@@ -103,6 +118,8 @@ class TrackResult(BaseModel):
         """One row per block: t, then each parameter's value and std (``which``: smoothed or filtered)."""
         import pandas as pd
 
+        if which not in ("smoothed", "filtered"):
+            raise ValueError(f"which must be 'smoothed' or 'filtered', not {which!r}")
         traces = self.smoothed if which == "smoothed" else self.filtered
         data: dict[str, list[float]] = {"t": self.t}
         for name in self.parameters:

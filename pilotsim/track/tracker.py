@@ -9,6 +9,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
+from scipy.signal import lfilter
 
 from pilotsim import defaults
 from pilotsim.effects import build_model
@@ -20,15 +21,17 @@ from pilotsim.records import DataRecord, FitResult
 from pilotsim.track import jumps, kalman
 from pilotsim.track.linearized import Basis, basis, block_moments
 from pilotsim.track.noise import NoiseModel, fit_noise
-from pilotsim.track.result import JumpRecord, ParameterTrace, TrackResult
+from pilotsim.track.result import JumpRecord, ParameterTrace, StepChange, TrackResult
 
 BLOCK = 0.2  # s: the filter's time step (parameters are constant within a block)
 PRIOR_SECONDS = 0.2  # the start's spread: the time-invariant estimate as certain as one block of data make it
 RHO_RANGE = (1e-2, 1e3)  # the common search: a random walk of rho standard errors over the window
 Q_RANGE = (1e-4, 1e4)  # each parameter's: sqrt(q T) between these multiples of its standard error
 R_FLOOR = 1e-12  # the smallest measurement noise, as a share of var(u)
-RELINEARISE = 6  # at most this many linearisations at the smoothed trajectory
+RELINEARISE = 8  # at most this many linearisations at the smoothed trajectory
 SETTLED = 0.01  # ... until it moves by less than this share of its standard deviation
+REBASE = 0.25  # the dynamics' expansion is rebuilt where its centre is this many standard errors off
+HALVINGS = 4  # ... with the step to the new centre halved at most this often
 NW_LAG = 2.0  # s: the Newey-West lag of the band's sandwich factor (as identify's robust errors)
 Progress = Callable[[str], None]
 
@@ -116,6 +119,42 @@ class Setup:
         """The model linearised again, at the trajectory ``at`` (K, n)."""
         self.lin = kalman.linearise(self.basis, self.moments, self.samples, at)
 
+    def full(self, values: np.ndarray) -> np.ndarray:
+        """The model's whole parameter vector: the start fit's, with the tracked ones at ``values``."""
+        full = self.pm.vector(self.fit.estimates, check_bounds=False)
+        for name, value in zip(self.names, values):
+            full[self.pm.index[name]] = value
+        return full
+
+    def whitened_cost(self, values: np.ndarray) -> float:
+        """The pilot model's own (not the linearised) whitened mean squared error with the tracked
+        parameters constant at ``values``."""
+        residual = self.problem.u - self.problem.predict(self.full(values))
+        return float(np.mean(lfilter(self.noise.ar, [1.0], residual)[self.noise.order:] ** 2))
+
+    def rebase(self, centre: np.ndarray) -> bool:
+        """Build the basis again around ``centre`` (n,), the smoothed trajectory's mean, so that the
+        dynamics' first-order expansion is about where the trajectory is (the noise model is kept), if
+        that lowers the pilot model's own whitened cost: the step from the current centre is taken
+        whole or halved up to ``HALVINGS`` times, inside the parameters' bounds (a Gauss-Newton step
+        with a line search). Returns whether it moved; the linearisation is left to
+        :meth:`relinearise`."""
+        lower = np.array([self.pm.lower[self.pm.index[n]] for n in self.names])
+        upper = np.array([self.pm.upper[self.pm.index[n]] for n in self.names])
+        old = self.basis.reference
+        target = np.clip(centre, lower, upper)
+        now = self.whitened_cost(old)
+        for halving in range(HALVINGS + 1):
+            trial = old + (target - old) / 2 ** halving
+            if self.whitened_cost(trial) < now:
+                break
+        else:
+            return False
+        self.basis = basis(self.problem, self.full(trial), self.names)
+        self.W = self.noise.whiten(self.basis.signals)
+        self.moments = block_moments(self.W, self.samples)
+        return True
+
 
 def prepare(record: DataRecord, pm: PilotModel, names: list[str], fit: FitResult, window: float | None,
             block: float) -> Setup:
@@ -127,10 +166,10 @@ def prepare(record: DataRecord, pm: PilotModel, names: list[str], fit: FitResult
     noise = fit_noise(B.signals[:, -1] - B.predict(theta0), problem.fs)
     W = noise.whiten(B.signals)
     L = max(int(round(block * problem.fs)), 1)
-    moments = block_moments(W, L)
-    K = moments.shape[0]
+    K = W.shape[0] // L
     if K < 10:
         raise PilotsimError(f"the window holds {K} blocks of {L / problem.fs:g} s: too short to track (at least 10)")
+    moments = block_moments(W, L)
     dt = L / problem.fs
     r = max(noise.variance, R_FLOOR * problem.u_var)  # a noise-free record: its rounding, not zero
     lin = kalman.linearise(B, moments, L, np.repeat(theta0[None], K, axis=0))
@@ -194,20 +233,55 @@ def choose_noise(setup: Setup, max_jumps: int, progress: Progress | None = None)
         for _ in range(max_jumps):
             res = setup.run(lower, choice.extra)
             jump = jumps.best_jump(res, setup.lin, lower * setup.dt + choice.extra, setup.r, span)
-            if jump is None or jump.lr <= limit:
+            if jump is None or jump.single <= limit:
                 break
             choice.extra[jump.k] += jump.variances
             choice.found.append(jump)
     choose_q(50)  # then the walk's variance per parameter, the jumps held
+    dynamic = np.ones(n, bool)
+    dynamic[setup.basis.gain_state] = False  # the gains are exact: only the dynamics' expansion moves
     for _ in range(RELINEARISE):  # the iterated extended smoother: linearised at its own trajectory
         res = setup.run(choice.q, choice.extra)
         assert res.m_smooth is not None and res.P_smooth is not None
-        moved = np.max(np.abs(res.m_smooth - setup.lin.at) / np.sqrt(np.einsum("kii->ki", res.P_smooth)))
+        sd = np.sqrt(np.einsum("kii->ki", res.P_smooth))
+        moved = np.max(np.abs(res.m_smooth - setup.lin.at) / sd)
+        centre = res.m_smooth.mean(axis=0)
+        off = np.abs(centre - setup.basis.reference)[dynamic] / np.sqrt(setup.var[dynamic])
+        # the expansion's centre follows the trajectory's (a first-order model far from it is wrong)
+        rebased = bool(off.size and np.max(off) > REBASE) and setup.rebase(centre)
         setup.relinearise(res.m_smooth)
-        if moved < SETTLED:
+        if moved < SETTLED and not rebased:
             break
     choose_q(20)
     return choice
+
+
+def jump_record(jump: jumps.Jump, t: np.ndarray, dt: float, names: list[str], m: np.ndarray,
+                sd: np.ndarray) -> JumpRecord:
+    """A jump as the result gives it: its time and, per parameter that changed, the smoothed values of
+    the blocks either side."""
+    k = jump.k
+    changes = {names[i]: StepChange(before=float(m[k - 1, i]), after=float(m[k, i]), std_before=float(sd[k - 1, i]),
+                                    std_after=float(sd[k, i])) for i, v in enumerate(jump.variances) if v > 0}
+    return JumpRecord(t=round(float(t[k] - dt / 2), 9), changes=changes, lr=jump.lr, single=jump.single)
+
+
+def warnings_for(pm: PilotModel, names: list[str], fit: FitResult, smoothed: np.ndarray) -> list[str]:
+    """What a reader of a track must know: the start's own warnings, a start at its bounds (its
+    dynamics are the expansion's first centre), and a trajectory that leaves a parameter's physical
+    bounds (a linearised model outside its range: not evidence of anything)."""
+    out = list(fit.warnings)
+    if fit.at_bounds:
+        out.append(f"the time-invariant start is at its bounds in {', '.join(fit.at_bounds)}: the tracked model "
+                   "may not describe these data (try another model or fewer parameters)")
+    for i, name in enumerate(names):
+        lo, hi = pm.lower[pm.index[name]], pm.upper[pm.index[name]]
+        outside = float(np.mean((smoothed[:, i] < lo) | (smoothed[:, i] > hi)))
+        if outside > 0:
+            out.append(f"{name} leaves its bounds [{lo:g}, {hi:g}] in {100 * outside:.0f} % of the run (smoothed "
+                       f"{np.min(smoothed[:, i]):.3g} ... {np.max(smoothed[:, i]):.3g}): there the linearised model "
+                       "is outside its range and the values mean nothing; track fewer parameters")
+    return out
 
 
 @one_blas_thread()
@@ -234,10 +308,14 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
     choice = choose_noise(setup, max_jumps, progress)
     res = setup.run(choice.q, choice.extra)
     constant = setup.run(np.exp([b[0] for b in choice.bounds]), smooth=False).loglik
-    factor = _sandwich_factor(setup.basis, setup.W, setup.theta0, setup.r, setup.problem.fs)
     assert res.m_smooth is not None and res.P_smooth is not None
+    # the sandwich at the trajectory's centre, never narrowing the filter's own band
+    factor = np.maximum(_sandwich_factor(setup.basis, setup.W, res.m_smooth.mean(axis=0), setup.r,
+                                         setup.problem.fs), 1.0)
     dt, K, problem = setup.dt, setup.K, setup.problem
     t = float(record.t[0]) + (problem.start + setup.noise.order) / problem.fs + (np.arange(K) + 0.5) * dt
+
+    sd_smooth = np.sqrt(np.maximum(np.einsum("kii->ki", res.P_smooth), 0)) * factor
 
     def traces(m: np.ndarray, P: np.ndarray) -> dict[str, ParameterTrace]:
         sd = np.sqrt(np.maximum(np.einsum("kii->ki", P), 0)) * factor
@@ -251,11 +329,11 @@ def track(record: DataRecord, model: str | PilotModel = defaults.MODEL, *, param
             progress("the recursive-ARX baseline")
         arx = rls_arx(record, pm, fit.estimates, window=window, block=dt)
     return TrackResult(
-        file=file, model=pm.name, parameters=names, t=t.tolist(), block=dt,
+        file=file, model=pm.name, parameters=names, t=np.round(t, 9).tolist(), block=dt,
+        warnings=warnings_for(pm, names, fit, res.m_smooth),
         smoothed=traces(res.m_smooth, res.P_smooth), filtered=traces(res.m_filt, res.P_filt),
         process_noise={n: float(v) for n, v in zip(names, choice.q)},
-        jumps=[JumpRecord(parameter=names[i], t=float(t[j.k] - dt / 2), std=float(np.sqrt(v)), lr=j.lr)
-               for j in choice.found for i, v in enumerate(j.variances) if v > 0],
+        jumps=[jump_record(j, t, dt, names, res.m_smooth, sd_smooth) for j in sorted(choice.found, key=lambda j: j.k)],
         jump_threshold=jumps.threshold(K - 1, len(names)),
         walk_per_window={n: float(np.sqrt(v * setup.T / s2)) for n, v, s2 in zip(names, choice.q, setup.var)},
         band_factor={n: float(v) for n, v in zip(names, factor)},

@@ -55,8 +55,10 @@ def test_a_low_noise_step_is_followed_within_4_s():
     assert np.all(np.abs(v[t < 46] - 1.2) <= 0.12)
     assert np.all(np.abs(v[t > 54] - 1.8) <= 0.18)
     # the step is found as a jump of K_pv in the block it falls in (0.2 s blocks), and nothing else jumps
-    assert len(res.jumps) == 1 and res.jumps[0].parameter == "K_pv" and abs(res.jumps[0].t - 50.0) <= 0.4
-    assert res.jumps[0].lr > res.jump_threshold
+    assert len(res.jumps) == 1 and list(res.jumps[0].changes) == ["K_pv"] and abs(res.jumps[0].t - 50.0) <= 0.4
+    assert res.jumps[0].single > res.jump_threshold
+    change = res.jumps[0].changes["K_pv"]
+    assert abs(change.before - 1.2) <= 0.12 and abs(change.after - 1.8) <= 0.18
 
 
 def test_no_jump_where_nothing_changes(record):
