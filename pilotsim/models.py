@@ -22,7 +22,8 @@ functions (static, applied in order). A model with either is simulated by the ti
 This module is pilotsim's public model API: :class:`Parameter`, :class:`Channel`, :class:`Sensor`,
 :class:`VisualGain`, :class:`OutputNonlinearity`, :class:`PilotModel` (with :meth:`PilotModel.extended`,
 :meth:`PilotModel.visual_channel`, :meth:`PilotModel.replace_channel`, :meth:`PilotModel.linear_part`),
-:func:`resolve_sensor` and the presets. Effect plugins build on it (``docs/plugins.md``).
+:func:`resolve_sensor`, the effects' time-varying and static functions (:func:`linear_drift`,
+:func:`sigmoid_adaptation`, :func:`clip`) and the presets. Effect plugins build on it (``docs/plugins.md``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 import numpy as np
+from scipy.special import expit
 
 from pilotsim.errors import PilotsimError, PluginFailure, guarded
 from pilotsim.fourier import delay_response, fft_length, rfft_omega
@@ -195,6 +197,13 @@ class OutputNonlinearity:
 def linear_drift(tau: np.ndarray, k: np.ndarray) -> np.ndarray:
     """1 + k tau: the visual gain changing by the fraction k over the window (``gain_drift``)."""
     return 1 + k * tau
+
+
+def sigmoid_adaptation(tau: np.ndarray, k: np.ndarray, midpoint: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """1 + k (1 / (1 + exp(-rate (tau - midpoint))) - 1/2): the visual gain changing along a logistic
+    from 1 - k/2 to 1 + k/2 of its value at ``midpoint``, ``rate`` per window length
+    (``gain_adaptation``; tau, midpoint and rate in window units, as :class:`VisualGain`'s tau)."""
+    return 1 + k * (expit(rate * (tau - midpoint)) - 0.5)
 
 
 def clip(u: np.ndarray, limit: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from pilotsim.identify.evaluator import LinearEvaluator
 from pilotsim.models import PilotModel
 
 STEP = 1e-6  # relative step of the central differences of g and F (as Problem's of the whole output)
+STEP2 = 1e-4  # relative step of g's second differences (rounding about 1e-16 / STEP2^2 of g)
 
 ToTime = Callable[[np.ndarray], np.ndarray]
 # with visual gains: (g, v, dv/dtheta as rows or None without visual channels, {i: dg/dtheta_i})
@@ -101,12 +102,12 @@ class ChainRule:
         term Gauss-Newton leaves out of the cost's Hessian. ``weights(x)`` is the spectral weight
         of a window signal x for ``LinearEvaluator.curvature`` (``Problem``'s).
 
-        With pre = g v + o and F' = dF/dpre, the terms kept are F' (g d^2 v + d^2 o) and the cross
-        terms F' (dg/dtheta_k dv/dtheta_j + ...): exact where F is piecewise linear (a limit, a
-        dead band: F'' = 0 between its kinks) and g linear in its parameters (the gain drift), as
-        every built-in effect is; for other effects F'' and g's second derivatives are left out
-        (the solver's Hessian is then partly Gauss-Newton, which it tolerates: its steps are
-        checked against the cost)."""
+        With pre = g v + o and F' = dF/dpre, the terms kept are F' (g d^2 v + d^2 o), the cross
+        terms F' (dg/dtheta_k dv/dtheta_j + ...) and F' v d^2 g/dtheta_k dtheta_j (g's second
+        differences, :meth:`_gain_curvature`; a sigmoid's midpoint and rate need them): exact where F
+        is piecewise linear (a limit, a dead band: F'' = 0 between its kinks), as every built-in
+        effect is; for other effects F'' is left out (the solver's Hessian is then partly
+        Gauss-Newton, which it tolerates: its steps are checked against the cost)."""
         theta = np.asarray(theta, float)
         if theta.ndim != 1:
             raise ValueError("curvature: one parameter vector at a time")
@@ -126,7 +127,30 @@ class ChainRule:
                 c = visual_rows @ (w * dg)
                 out[i, :] += c
                 out[:, i] += c
+        wv = w * v
+        for a, i in enumerate(self._gain_params):  # sum_t w_t v_t d^2 g_t / dtheta_i dtheta_j
+            for j in self._gain_params[a:]:
+                c2 = float(wv @ self._gain_curvature(theta, i, j))
+                out[i, j] += c2
+                if j != i:
+                    out[j, i] += c2
         return rows, out
+
+    def _gain_curvature(self, theta: np.ndarray, i: int, j: int) -> np.ndarray:
+        """d^2 g / dtheta_i dtheta_j over the window by central second differences of g alone, at steps
+        STEP2 of the parameters' scale (zero to rounding where g is linear in them, as a drift)."""
+        hi = STEP2 / STEP * self._steps(theta, i)[0]
+        hj = STEP2 / STEP * self._steps(theta, j)[0]
+
+        def g(di: float, dj: float) -> np.ndarray:
+            th = theta.copy()
+            th[i] += di
+            th[j] += dj
+            return np.asarray(self._gain(th), float)
+
+        if i == j:
+            return (g(hi, 0.0) - 2 * g(0.0, 0.0) + g(-hi, 0.0)) / hi**2
+        return (g(hi, hj) - g(hi, -hj) - g(-hi, hj) + g(-hi, -hj)) / (4 * hi * hj)
 
     def _derivatives(self, theta: np.ndarray, to_time: ToTime) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, _GainParts | None]:
         """(the Jacobian rows, pre, F'(pre) or None, and with visual gains (g, v, dv/dtheta rows,
@@ -173,4 +197,4 @@ class ChainRule:
         return rows, pre, slope, parts
 
 
-__all__ = ["STEP", "ChainRule"]
+__all__ = ["STEP", "STEP2", "ChainRule"]

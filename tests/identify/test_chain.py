@@ -12,7 +12,7 @@ from pilotsim.identify import Problem, local_solve, newton_solve
 from pilotsim.records import RunConfig
 from pilotsim.simulate import simulate
 
-MODELS = ["pool2011+gain_drift", "pool2011+control_saturation", "pool2011+dead_band",
+MODELS = ["pool2011+gain_drift", "pool2011+gain_adaptation", "pool2011+control_saturation", "pool2011+dead_band",
           "pool2011+gain_drift+control_saturation", "visual-lead+target_feedforward+gain_drift"]
 
 
