@@ -18,7 +18,7 @@ from pilotsim import defaults
 from pilotsim.errors import PilotsimError, PluginFailure, guarded
 from pilotsim.hookspecs import EFFECTS, Effect, EffectContext, describe_effect
 from pilotsim.models import (MOTION, Channel, OutputNonlinearity, Parameter, PilotModel, Sensor, VisualGain, clip,
-                             get_model, linear_drift)
+                             get_model, linear_drift, sigmoid_adaptation)
 from pilotsim.plant import ControlledElement, plant_of
 from pilotsim.plugins import PluginInfo, PluginProblem
 from pilotsim.records import DataRecord
@@ -186,6 +186,62 @@ class GainDrift:
         """Adds the factor 1 + K_drift tau on the visual channels (:func:`pilotsim.models.linear_drift`)."""
         return model.extended(self.name, self.parameters(context),
                               visual_gains=(VisualGain(self.name, ("K_drift",), linear_drift),))
+
+
+ADAPT_RATE_MIN = 2 * np.log(9.0)  # per window: the 10-90 % change within the window (slower is a straight line)
+ADAPT_RATE_MAX = 20.0 * defaults.MEASUREMENT_WINDOW  # per window: 20/s over the paper's 81.92-s window (a step)
+ADAPT_MIDPOINTS = tuple(np.round(np.linspace(-0.4, 0.4, 17), 3))  # the probes' and starts' midpoints
+ADAPT_PROBE_RATES = (ADAPT_RATE_MIN, 15.0, 50.0, ADAPT_RATE_MAX)  # 10-90 % over 82, 24, 7 and 0.2 s
+
+
+class GainAdaptation:
+    """The visual gain adapting along a sigmoid (Zaal et al. 2016) within the window: K_pv is its value
+    at the midpoint mid_adapt, (before + after) / 2; it goes from K_pv (1 - K_adapt/2) before to
+    K_pv (1 + K_adapt/2) after at rate rate_adapt (window units)."""
+
+    name = "gain_adaptation"
+    description = "visual gain changing along a sigmoid within the measurement window"
+    needs = ()
+    requires: ClassVar[dict[str, tuple[Any, ...]]] = {}
+    generalises: ClassVar[tuple[str, ...]] = ("gain_drift",)  # named over it only where the data need a sigmoid
+
+    def parameters(self, context: EffectContext) -> tuple[Parameter, ...]:
+        """K_adapt, the change (after - before) / K_pv, K_pv the gain at the midpoint (-1.6 to 1.6: up to
+        nine-fold either way); mid_adapt, the midpoint as a fraction of the window from its centre,
+        inside it with 10 % to spare at either end (-0.4 to 0.4); rate_adapt, the logistic's rate per
+        window length, from 2 ln 9 (10-90 % of the change over the whole window) to 20/s over the paper's
+        81.92-s window (10-90 % in 0.22 s, the pilot's delay)."""
+        return (Parameter("K_adapt", 0.4, -1.6, 1.6, "-", "change of the visual gain, (after - before) / K_pv"),
+                Parameter("mid_adapt", 0.0, -0.4, 0.4, "window", "midpoint of the change, from the window's centre"),
+                Parameter("rate_adapt", 50.0, ADAPT_RATE_MIN, ADAPT_RATE_MAX, "1/window",
+                          "rate of the logistic change, per window length"))
+
+    def neutral(self, context: EffectContext) -> dict[str, float]:
+        """K_adapt = 0: a constant visual gain (the midpoint and the rate then act on nothing)."""
+        return {"K_adapt": 0.0, "mid_adapt": 0.0, "rate_adapt": 50.0}
+
+    def probes(self, context: EffectContext) -> list[dict[str, float]]:
+        """K_adapt = 1 (u is linear in it) at midpoints every 5 % of the window from -0.4 to 0.4 and four
+        rates (10-90 % of the change over 82, 24, 7 and 0.2 s of the paper's window)."""
+        return [{"K_adapt": 1.0, "mid_adapt": float(m), "rate_adapt": float(r)}
+                for m in ADAPT_MIDPOINTS for r in ADAPT_PROBE_RATES]
+
+    def starts(self, context: EffectContext) -> list[dict[str, float]]:
+        """Where a refit starts (the cost is far from quadratic in the midpoint and the rate): the probes'
+        midpoints and rates, each with a fall and a rise by 40 and 80 % of the gain at the midpoint."""
+        return [{**p, "K_adapt": k} for p in self.probes(context) for k in (-0.8, -0.4, 0.4, 0.8)]
+
+    def unsuitable(self, model: PilotModel) -> str | None:
+        """Refuses a model without a visual channel, or one whose visual gain varies already."""
+        if model.visual_channel() is None:
+            return "the model has no visual channel"
+        return "the model's visual gain varies already" if model.visual_gains else None
+
+    def extend(self, model: PilotModel, context: EffectContext) -> PilotModel:
+        """Adds the factor 1 + K_adapt (1 / (1 + exp(-rate_adapt (tau - mid_adapt))) - 1/2) on the visual
+        channels (:func:`pilotsim.models.sigmoid_adaptation`)."""
+        gain = VisualGain(self.name, ("K_adapt", "mid_adapt", "rate_adapt"), sigmoid_adaptation)
+        return model.extended(self.name, self.parameters(context), visual_gains=(gain,))
 
 
 class ControlSaturation:

@@ -100,7 +100,11 @@ class Effect(Protocol):
     # Optional: ``probes(context) -> list[dict[str, float]]``, the points of the parameter space at
     # which ``diagnose`` looks for the effect (see pilotsim.diagnose.signature); without it, one
     # probe at the parameters' nominal values. Optional: ``requires``, a dict from a field of
-    # pilotsim.records.Experiment to the values under which the effect is possible.
+    # pilotsim.records.Experiment to the values under which the effect is possible. Optional:
+    # ``starts(context) -> list[dict[str, float]]``, points of its parameters where ``diagnose``'s
+    # refit starts searching besides its Sobol points (pilotsim.diagnose.refit.effect_starts).
+    # Optional: ``generalises``, names of effects it contains (nearly) as a special case: diagnose
+    # names it over one of them only where its score test at that one's refit is significant.
 
     def unsuitable(self, model: PilotModel) -> str | None:
         """Why it cannot extend ``model`` (it is there already, ...), or None."""

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from pilotsim.effects import safe_call
-from pilotsim.errors import PilotsimError
+from pilotsim.errors import PilotsimError, PluginFailure
 from pilotsim.hookspecs import Effect, EffectContext
 from pilotsim.identify import Problem, global_fit, local_solve, multistart, newton_solve, result_for
 from pilotsim.models import PilotModel
@@ -97,25 +97,34 @@ def fit_base(model: PilotModel, setup: FitSetup) -> ModelFit:
 def effect_starts(base: ModelFit, extended: PilotModel, effect: Effect, context: EffectContext, seed: int,
                   n: int = N_STARTS) -> np.ndarray:
     """Starts for a refit: the base fit's values, the added parameters at scrambled Sobol points
-    spread over their whole range (neither the simulation defaults nor the neutral values), and
+    spread over their whole range (neither the simulation defaults nor the neutral values), after
+    them the effect's own starts where it names any (optional ``starts(context)``, a list of
+    dicts of its parameters, as its probes: a grid where the cost is far from quadratic), and
     last one start with the effect switched off. Calls into the effect go through
     :func:`pilotsim.effects.safe_call` (a failure is a :class:`~pilotsim.errors.PluginFailure`)."""
     params = safe_call(effect, "parameters", context)
     idx = [extended.index[p.name] for p in params]
     lo, hi = extended.lower[idx], extended.upper[idx]
     pts = qmc.scale(qmc.Sobol(len(idx), scramble=True, seed=np.random.default_rng(seed)).random(n), lo, hi)
+    own = [dict(p) for p in safe_call(effect, "starts", context)] if hasattr(effect, "starts") else []
     th = extended.nominal.copy()
     for k, v in base.model.as_dict(base.theta).items():
         th[extended.index[k]] = v
-    out = np.tile(th, (n + 1, 1))
+    out = np.tile(th, (n + len(own) + 1, 1))
     out[:n, idx] = pts
+    for j, start in enumerate(own):
+        for k, v in start.items():
+            if k not in extended.index:
+                raise PluginFailure(f"effect {effect.name!r}: its start names {k!r}, not a parameter of "
+                                    f"{extended.name!r}", effect.name, "effect")
+            out[n + j, extended.index[k]] = v
     # and one start with the effect switched off where "off" is not a simulation default (a gain
     # of 0, a lead of 0, a limit at its upper bound); the others (omega_ff, tau_ff, tau_m) from
     # the first Sobol point: from there a descent cannot end above the base fit
     neutral = safe_call(effect, "neutral", context)
     for j, p in enumerate(params):
         off = neutral.get(p.name)
-        out[n, idx[j]] = off if off is not None and not np.isclose(off, p.value) else pts[0, j]
+        out[-1, idx[j]] = off if off is not None and not np.isclose(off, p.value) else pts[0, j]
     return np.clip(out, extended.lower, extended.upper)
 
 
