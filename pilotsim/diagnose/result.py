@@ -29,7 +29,9 @@ class Candidate(BaseModel):
     the fitted base model (see docs/diagnose.md, "When the base model is far off"); ``named_by``:
     which of the two named the effect (the likelihood ratio only where the score test is not
     significant and the refit removes at least 10 % of the residual power); ``note``: why a refit
-    cannot name the effect."""
+    cannot name the effect; ``beyond`` and ``beyond_p``: for an effect that generalises another
+    (``gain_adaptation`` a ``gain_drift``), that effect and the p of this one's score test at its
+    refit (below alpha, the data need the generalisation; see docs/diagnose.md)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -49,6 +51,8 @@ class Candidate(BaseModel):
     note: str | None = None
     lr_p: float | None = None
     named_by: Literal["score test", "likelihood ratio"] | None = None
+    beyond: str | None = None
+    beyond_p: float | None = None
     refit: FitResult | None = None
 
     @property

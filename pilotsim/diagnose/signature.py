@@ -372,3 +372,30 @@ def _lr_null(D: np.ndarray, r: np.ndarray, S: np.ndarray, members: list[np.ndarr
         samples[candidates[ci].effect] = srt
         p_null.append((draws - np.searchsorted(srt, lr, side="left")) / draws)
     return LRNull(samples, np.min(np.array(p_null), axis=0) if p_null else np.ones(draws))
+
+
+def beyond_test(base: ModelFit, general: Signatures, special: Signatures, lr: float, *, seed: int = 0,
+                draws: int = N_DRAWS, record: DataRecord | None = None) -> float:
+    """The p of how much better an effect fits than one it generalises: ``lr`` = N (J_special -
+    J_general) / J_base from the two refits of ``base``, against its null where the special effect
+    is what the data have, in the Gaussian limit of :class:`LRNull`: max over the general effect's
+    probes of (d' n)^2 / (d' d J_base), d its signatures projected off the base Jacobian and off the
+    special effect's signatures, n ~ N(0, Sigma) with the residual's estimated colour. (A score test
+    at the special effect's refit cannot see it where that refit bends the base parameters to mimic
+    the general effect.) ``record``: the one the signatures were computed on, as :func:`score_tests`'s."""
+    problem = base.problem
+    r = problem.residuals(base.theta)
+    J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
+          ).jacobian(base.theta)
+    span = base.model.upper - base.model.lower
+    free = ~((base.theta <= base.model.lower + 1e-6 * span) | (base.theta >= base.model.upper - 1e-6 * span))
+    Q, _ = np.linalg.qr(np.column_stack([J0[:, free], special.directions.T]))
+    D = general.directions - (general.directions @ Q) @ Q.T
+    scale = float(np.sqrt(np.mean(problem.predict(base.theta) ** 2))) or 1.0
+    D = D[np.sqrt(np.mean(D**2, axis=1)) > MIN_NORM * scale]
+    if not D.size:  # the general effect adds no direction: it cannot be told apart
+        return 1.0
+    basis, _ = np.linalg.qr(np.column_stack([Q, D.T]))
+    spectrum = residual_spectrum(r - basis @ (basis.T @ r), problem.fs, forcing_bins(problem), basis)
+    null = _lr_null(D, r, spectrum.S, [np.arange(len(D))], [0], [general], np.random.default_rng(seed), draws)
+    return null.p(general.effect, lr)[0]

@@ -197,7 +197,10 @@ def choose(candidates: Sequence[Candidate], base_cost: float, *, significant: bo
     least as well as the base model (cost ``base_cost``) and improves its BIC, the largest BIC
     gain (the first of equals). Where the score test is not ``significant``, only a refit that
     removes at least ``LARGE_GAIN`` of the residual power and whose likelihood ratio's p is below
-    ``alpha`` qualifies (named by the likelihood ratio). None: nothing qualifies."""
+    ``alpha`` qualifies (named by the likelihood ratio). Of a candidate that generalises another
+    that qualifies (``Candidate.beyond``), only one stays: the general one where its score test at
+    the other's refit (``beyond_p``) is below ``alpha``, else the other (the BIC gain of a
+    coloured residual favours the effect with more parameters). None: nothing qualifies."""
     ok = [c for c in candidates if c.refit is not None and c.refit.converged and c.bic_gain is not None
           and c.bic_gain > 0 and c.refit.cost <= base_cost]
     how: NamedBy = "score test"
@@ -207,6 +210,12 @@ def choose(candidates: Sequence[Candidate], base_cost: float, *, significant: bo
         how = "likelihood ratio"
         ok = [c for c in ok if c.refit is not None and c.refit.cost <= (1 - LARGE_GAIN) * base_cost
               and c.lr_p is not None and c.lr_p < alpha]
+    # an effect that generalises another competes with it through its score test at the other's
+    # refit: significant, the data need the generalisation; else the simpler effect stays
+    names = {c.effect for c in ok}
+    for c in [c for c in ok if c.beyond in names and c.beyond_p is not None]:
+        drop = c.beyond if c.beyond_p is not None and c.beyond_p < alpha else c.effect
+        ok = [x for x in ok if x.effect != drop]
     if not ok:
         return None, how
     return max(ok, key=lambda c: c.bic_gain if c.bic_gain is not None else -math.inf).effect, how
@@ -269,7 +278,32 @@ def _run_step(current: ModelFit, added: str | None, names: list[str], context: E
             lr_lin = n * max(1.0 - ext.cost / current.cost, 0.0)  # the scale the null is drawn on
             _, fields[t.effect]["lr_p"] = scores.lr_null.p(t.effect, lr_lin)
         refits[t.effect] = ext
+    for name, (other, p) in _beyond(tested, refits, current, clean, setup, step).items():
+        fields[name].update(beyond=other, beyond_p=p)
     return finish(refits)
+
+
+def _beyond(tested: dict[str, _Tested], refits: dict[str, ModelFit], current: ModelFit, clean: DataRecord | None,
+            setup: FitSetup, step: int) -> dict[str, tuple[str, float]]:
+    """For each candidate that generalises another candidate (its optional ``generalises``, names of
+    effects), both refits converged: that effect and the p of how much better the candidate's refit
+    fits than the other's (:func:`pilotsim.diagnose.signature.beyond_test`)."""
+    out: dict[str, tuple[str, float]] = {}
+    n = current.problem.nw
+    for name, cand in tested.items():
+        fit = refits.get(name)
+        if fit is None or not fit.converged:
+            continue
+        for other in getattr(cand.effect, "generalises", ()):
+            simple = refits.get(other)
+            if simple is None or not simple.converged or other not in tested:
+                continue
+            lr = n * max(simple.cost - fit.cost, 0.0) / current.cost  # on the scale of the LR null
+            p = signature.beyond_test(current, cand.signatures, tested[other].signatures, lr,
+                                      seed=setup.seed + step, record=clean)
+            out[name] = (other, p)
+            break
+    return out
 
 
 @one_blas_thread()  # small matrices throughout: BLAS threads cost more than they give (identify.blas)

@@ -119,7 +119,7 @@ def test_clean_data_name_nothing():
     d = diagnose(simulate(RunConfig(seed=14, target=R3, display="pursuit")), "pool2011")
     assert d.named_effects == [] and d.final_model == "pool2011"
     plugins = {"dead_band"} & set(discover()[0])  # the example plugin, where installed
-    assert {c.effect for c in d.steps[0].candidates} == {"target_feedforward", "visual_lag", "gain_drift",
+    assert {c.effect for c in d.steps[0].candidates} == {"target_feedforward", "visual_lag", "gain_drift", "gain_adaptation",
                                                          "control_saturation"} | plugins
 
 
