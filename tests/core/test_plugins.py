@@ -239,13 +239,13 @@ def test_the_documented_effect_api_is_the_real_one():
     root = ROOT
     text = (root / "docs" / "plugins.md").read_text()
     for name in ("Parameter", "Channel", "Sensor", "VisualGain", "OutputNonlinearity", "PilotModel", "resolve_sensor",
-                 "linear_drift", "clip", "MOTION", "VISUAL", "SENSORS", "get_model", "PRESETS"):
+                 "linear_drift", "sigmoid_adaptation", "clip", "MOTION", "VISUAL", "SENSORS", "get_model", "PRESETS"):
         assert hasattr(models, name), name
         assert re.search(rf"\b{name}\b", text), f"{name} is not documented"
     for method in ("extended", "visual_channel", "replace_channel", "linear_part", "visual_factor",
                    "apply_nonlinearities", "vector", "as_dict"):
         assert callable(getattr(models.PilotModel, method)) and f".{method}" in text, method
-    for method in ("parameters", "neutral", "unsuitable", "extend", "probes"):
+    for method in ("parameters", "neutral", "unsuitable", "extend", "probes", "starts"):
         assert f"def {method}(self" in text, method
     assert hasattr(effects_module, "safe_extend") and "safe_extend(effect, model, context)" in text
     source = (root / "pilotsim" / "effects.py").read_text()
