@@ -17,8 +17,8 @@ made orthogonal to the base Jacobian, is the direction h the residual r is teste
 
 With the effect absent, h' r is h' times the remnant, so z is standard normal for any colour and any
 fixed h if Sigma is the remnant's (Toeplitz) covariance. Its spectrum is estimated from the residual
-with the candidates' directions fitted out (a present effect does not inflate it), the forcing lines
-left out (their floor is the neighbouring bins') and the power the fits removed put back; Sigma
+with the candidates' principal directions fitted out (a present effect does not inflate it), the
+forcing lines left out (their floor is the neighbouring bins') and the power the fits removed put back; Sigma
 being estimated, z is t-distributed with Satterthwaite degrees of freedom and is mapped onto the
 normal scale.
 
@@ -59,6 +59,7 @@ SMOOTH_HZ = 0.2  # half-width of the running mean that estimates the residual sp
 WEIGHT_FLOOR = 1e-2  # the score's weighting 1/S is capped at 100 x its value at the spectrum's peak
 N_DRAWS = 20000  # Monte Carlo draws of the joint null
 MIN_NORM = 1e-8  # a signature smaller than this share of |u_hat| is no direction
+MAX_FITTED = 8  # principal components of a candidate's directions fitted out before the spectrum is estimated
 
 
 @dataclass
@@ -212,6 +213,19 @@ def residual_spectrum(r: np.ndarray, fs: float, exclude: np.ndarray, fitted: np.
     return est
 
 
+def principal(D: np.ndarray, most: int = MAX_FITTED) -> np.ndarray:
+    """Columns (N, k) spanning most of one candidate's directions D (rows): its principal
+    components above 1e-3 of the largest, at most ``most``, for the residual spectrum's fitted-out
+    basis. Enough for a present effect not to inflate the floor; all of a candidate's many
+    directions (gain_adaptation's 68 steps and sigmoids, concentrated beside the forcing lines)
+    would take the floor's degrees of freedom there with them."""
+    if not len(D):
+        return np.zeros((D.shape[-1], 0))
+    U, sv, _ = np.linalg.svd(D.T, full_matrices=False)
+    k = min(int(np.count_nonzero(sv > 1e-3 * sv[0])), most)
+    return U[:, :k] * sv[:k]
+
+
 def whiten(x: np.ndarray, S: np.ndarray) -> np.ndarray:
     """W x with W the circulant inverse of the covariance with spectrum S: rows of x over time."""
     n = x.shape[-1]
@@ -312,7 +326,7 @@ def score_tests(base: ModelFit, candidates: list[Signatures], *, seed: int = 0, 
     owners = np.array(owner)
     # the remnant's spectrum from the residual with the candidates' directions fitted out too (a
     # present effect must not inflate it), allowing for the power the fits took along J0 and D
-    basis, _ = np.linalg.qr(np.column_stack([Q, D.T]))
+    basis, _ = np.linalg.qr(np.column_stack([Q] + [principal(D[owners == ci]) for ci in range(len(candidates))]))
     spectrum = residual_spectrum(r - basis @ (basis.T @ r), problem.fs, forcing_bins(problem), basis)
     H = weighted(D, spectrum.S, Q)
     V = covariance(H, spectrum.S)
@@ -395,7 +409,7 @@ def beyond_test(base: ModelFit, general: Signatures, special: Signatures, lr: fl
     D = D[np.sqrt(np.mean(D**2, axis=1)) > MIN_NORM * scale]
     if not D.size:  # the general effect adds no direction: it cannot be told apart
         return 1.0
-    basis, _ = np.linalg.qr(np.column_stack([Q, D.T]))
+    basis, _ = np.linalg.qr(np.column_stack([Q, principal(D)]))
     spectrum = residual_spectrum(r - basis @ (basis.T @ r), problem.fs, forcing_bins(problem), basis)
     null = _lr_null(D, r, spectrum.S, [np.arange(len(D))], [0], [general], np.random.default_rng(seed), draws)
     return null.p(general.effect, lr)[0]
