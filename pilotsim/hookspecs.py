@@ -104,7 +104,7 @@ class Effect(Protocol):
     # ``starts(context) -> list[dict[str, float]]``, points of its parameters where ``diagnose``'s
     # refit starts searching besides its Sobol points (pilotsim.diagnose.refit.effect_starts).
     # Optional: ``generalises``, names of effects it contains (nearly) as a special case: diagnose
-    # names it over one of them only where its score test at that one's refit is significant.
+    # names it over one of them only where its likelihood ratio beyond that one's refit is significant.
 
     def unsuitable(self, model: PilotModel) -> str | None:
         """Why it cannot extend ``model`` (it is there already, ...), or None."""

@@ -17,8 +17,10 @@ positive BIC improvement (LR - k log N, LR = N log(J_base / J_extended)) is adde
 a refit that removes at least ``LARGE_GAIN`` of the residual power is still added if its
 likelihood ratio is significant against its own joint null under the fitted base model
 (:class:`pilotsim.diagnose.signature.LRNull`): a badly wrong base model costs the score test its
-power where the missing effect is largest. The loop repeats until nothing is named or
-``max_steps`` is reached.
+power where the missing effect is largest. An effect that generalises another (``gain_adaptation``
+a ``gain_drift``) is named over it only where its likelihood ratio beyond the other's refit is
+significant (:func:`pilotsim.diagnose.signature.beyond_test`). The loop repeats until nothing is
+named or ``max_steps`` is reached.
 
 The modules: ``workflow`` (the step loop: :func:`diagnose`, :func:`diagnose_file`,
 :func:`candidate_effects`), ``refit`` (the fits), ``discrepancy`` (the measures),

@@ -30,8 +30,8 @@ class Candidate(BaseModel):
     which of the two named the effect (the likelihood ratio only where the score test is not
     significant and the refit removes at least 10 % of the residual power); ``note``: why a refit
     cannot name the effect; ``beyond`` and ``beyond_p``: for an effect that generalises another
-    (``gain_adaptation`` a ``gain_drift``), that effect and the p of this one's score test at its
-    refit (below alpha, the data need the generalisation; see docs/diagnose.md)."""
+    (``gain_adaptation`` a ``gain_drift``), that effect and the p of this one's likelihood ratio
+    beyond its refit (below alpha, the data need the generalisation; see docs/diagnose.md)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -18,9 +18,9 @@ made orthogonal to the base Jacobian, is the direction h the residual r is teste
 With the effect absent, h' r is h' times the remnant, so z is standard normal for any colour and any
 fixed h if Sigma is the remnant's (Toeplitz) covariance. Its spectrum is estimated from the residual
 with the candidates' principal directions fitted out (a present effect does not inflate it), the
-forcing lines left out (their floor is the neighbouring bins') and the power the fits removed put back; Sigma
-being estimated, z is t-distributed with Satterthwaite degrees of freedom and is mapped onto the
-normal scale.
+forcing lines left out (their floor is the neighbouring bins') and the power the fits removed put
+back; Sigma being estimated, z is t-distributed with Satterthwaite degrees of freedom and is
+mapped onto the normal scale.
 
 A candidate's statistic is the largest z^2 over its probes. Both signs count: the signature is
 the effect's first-order change at the base fit, and where the base model is badly wrong (it bends

@@ -198,9 +198,9 @@ def choose(candidates: Sequence[Candidate], base_cost: float, *, significant: bo
     gain (the first of equals). Where the score test is not ``significant``, only a refit that
     removes at least ``LARGE_GAIN`` of the residual power and whose likelihood ratio's p is below
     ``alpha`` qualifies (named by the likelihood ratio). Of a candidate that generalises another
-    that qualifies (``Candidate.beyond``), only one stays: the general one where its score test at
-    the other's refit (``beyond_p``) is below ``alpha``, else the other (the BIC gain of a
-    coloured residual favours the effect with more parameters). None: nothing qualifies."""
+    that qualifies (``Candidate.beyond``), only one stays: the general one where its likelihood
+    ratio beyond the other's refit has a p (``beyond_p``) below ``alpha``, else the other (the BIC
+    gain of a coloured residual favours the effect with more parameters). None: nothing qualifies."""
     ok = [c for c in candidates if c.refit is not None and c.refit.converged and c.bic_gain is not None
           and c.bic_gain > 0 and c.refit.cost <= base_cost]
     how: NamedBy = "score test"
@@ -210,8 +210,8 @@ def choose(candidates: Sequence[Candidate], base_cost: float, *, significant: bo
         how = "likelihood ratio"
         ok = [c for c in ok if c.refit is not None and c.refit.cost <= (1 - LARGE_GAIN) * base_cost
               and c.lr_p is not None and c.lr_p < alpha]
-    # an effect that generalises another competes with it through its score test at the other's
-    # refit: significant, the data need the generalisation; else the simpler effect stays
+    # an effect that generalises another competes with it through its likelihood ratio beyond the
+    # other's refit: significant, the data need the generalisation; else the simpler effect stays
     names = {c.effect for c in ok}
     for c in [c for c in ok if c.beyond in names and c.beyond_p is not None]:
         drop = c.beyond if c.beyond_p is not None and c.beyond_p < alpha else c.effect
