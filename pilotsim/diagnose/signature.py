@@ -17,10 +17,10 @@ made orthogonal to the base Jacobian, is the direction h the residual r is teste
 
 With the effect absent, h' r is h' times the remnant, so z is standard normal for any colour and any
 fixed h if Sigma is the remnant's (Toeplitz) covariance. Its spectrum is estimated from the residual
-with the candidates' directions fitted out (a present effect does not inflate it), the forcing lines
-left out (their floor is the neighbouring bins') and the power the fits removed put back; Sigma
-being estimated, z is t-distributed with Satterthwaite degrees of freedom and is mapped onto the
-normal scale.
+with the candidates' principal directions fitted out (a present effect does not inflate it), the
+forcing lines left out (their floor is the neighbouring bins') and the power the fits removed put
+back; Sigma being estimated, z is t-distributed with Satterthwaite degrees of freedom and is
+mapped onto the normal scale.
 
 A candidate's statistic is the largest z^2 over its probes. Both signs count: the signature is
 the effect's first-order change at the base fit, and where the base model is badly wrong (it bends
@@ -59,6 +59,7 @@ SMOOTH_HZ = 0.2  # half-width of the running mean that estimates the residual sp
 WEIGHT_FLOOR = 1e-2  # the score's weighting 1/S is capped at 100 x its value at the spectrum's peak
 N_DRAWS = 20000  # Monte Carlo draws of the joint null
 MIN_NORM = 1e-8  # a signature smaller than this share of |u_hat| is no direction
+MAX_FITTED = 8  # principal components of a candidate's directions fitted out before the spectrum is estimated
 
 
 @dataclass
@@ -212,6 +213,19 @@ def residual_spectrum(r: np.ndarray, fs: float, exclude: np.ndarray, fitted: np.
     return est
 
 
+def principal(D: np.ndarray, most: int = MAX_FITTED) -> np.ndarray:
+    """Columns (N, k) spanning most of one candidate's directions D (rows): its principal
+    components above 1e-3 of the largest, at most ``most``, for the residual spectrum's fitted-out
+    basis. Enough for a present effect not to inflate the floor; all of a candidate's many
+    directions (gain_adaptation's 68 steps and sigmoids, concentrated beside the forcing lines)
+    would take the floor's degrees of freedom there with them."""
+    if not len(D):
+        return np.zeros((D.shape[-1], 0))
+    U, sv, _ = np.linalg.svd(D.T, full_matrices=False)
+    k = min(int(np.count_nonzero(sv > 1e-3 * sv[0])), most)
+    return U[:, :k] * sv[:k]
+
+
 def whiten(x: np.ndarray, S: np.ndarray) -> np.ndarray:
     """W x with W the circulant inverse of the covariance with spectrum S: rows of x over time."""
     n = x.shape[-1]
@@ -312,7 +326,7 @@ def score_tests(base: ModelFit, candidates: list[Signatures], *, seed: int = 0, 
     owners = np.array(owner)
     # the remnant's spectrum from the residual with the candidates' directions fitted out too (a
     # present effect must not inflate it), allowing for the power the fits took along J0 and D
-    basis, _ = np.linalg.qr(np.column_stack([Q, D.T]))
+    basis, _ = np.linalg.qr(np.column_stack([Q] + [principal(D[owners == ci]) for ci in range(len(candidates))]))
     spectrum = residual_spectrum(r - basis @ (basis.T @ r), problem.fs, forcing_bins(problem), basis)
     H = weighted(D, spectrum.S, Q)
     V = covariance(H, spectrum.S)
@@ -372,3 +386,30 @@ def _lr_null(D: np.ndarray, r: np.ndarray, S: np.ndarray, members: list[np.ndarr
         samples[candidates[ci].effect] = srt
         p_null.append((draws - np.searchsorted(srt, lr, side="left")) / draws)
     return LRNull(samples, np.min(np.array(p_null), axis=0) if p_null else np.ones(draws))
+
+
+def beyond_test(base: ModelFit, general: Signatures, special: Signatures, lr: float, *, seed: int = 0,
+                draws: int = N_DRAWS, record: DataRecord | None = None) -> float:
+    """The p of how much better an effect fits than one it generalises: ``lr`` = N (J_special -
+    J_general) / J_base from the two refits of ``base``, against its null where the special effect
+    is what the data have, in the Gaussian limit of :class:`LRNull`: max over the general effect's
+    probes of (d' n)^2 / (d' d J_base), d its signatures projected off the base Jacobian and off the
+    special effect's signatures, n ~ N(0, Sigma) with the residual's estimated colour. (A score test
+    at the special effect's refit cannot see it where that refit bends the base parameters to mimic
+    the general effect.) ``record``: the one the signatures were computed on, as :func:`score_tests`'s."""
+    problem = base.problem
+    r = problem.residuals(base.theta)
+    J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
+          ).jacobian(base.theta)
+    span = base.model.upper - base.model.lower
+    free = ~((base.theta <= base.model.lower + 1e-6 * span) | (base.theta >= base.model.upper - 1e-6 * span))
+    Q, _ = np.linalg.qr(np.column_stack([J0[:, free], special.directions.T]))
+    D = general.directions - (general.directions @ Q) @ Q.T
+    scale = float(np.sqrt(np.mean(problem.predict(base.theta) ** 2))) or 1.0
+    D = D[np.sqrt(np.mean(D**2, axis=1)) > MIN_NORM * scale]
+    if not D.size:  # the general effect adds no direction: it cannot be told apart
+        return 1.0
+    basis, _ = np.linalg.qr(np.column_stack([Q, principal(D)]))
+    spectrum = residual_spectrum(r - basis @ (basis.T @ r), problem.fs, forcing_bins(problem), basis)
+    null = _lr_null(D, r, spectrum.S, [np.arange(len(D))], [0], [general], np.random.default_rng(seed), draws)
+    return null.p(general.effect, lr)[0]
