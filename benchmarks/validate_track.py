@@ -154,14 +154,17 @@ def run_coverage(n: int, workers: int, ratio: float) -> None:
 
 
 def run_speed(n: int) -> None:
-    secs = []
-    for s in range(n):
-        rec = simulate(RunConfig(seed=9000 + s))
-        t0 = time.perf_counter()
-        track(rec)
-        secs.append(time.perf_counter() - t0)
-    print(f"\nspeed: {n} tracked 90 s runs (7 parameters, baseline included): median {np.median(secs):.2f} s, "
-          f"max {np.max(secs):.2f} s")
+    kinds = {"constant": {}, "step K_pv": STEPS["step K_pv"][0], "sigmoid K_pv": STEPS["sigmoid K_pv (rate 1/s)"][0],
+             "switch": STEPS["switch 4/s^2 -> 8/s^2"][0]}
+    print(f"\nspeed: tracked 90 s runs (7 parameters, baseline included), {n} of each kind:")
+    for kind, config in kinds.items():
+        secs = []
+        for s in range(n):
+            rec = simulate(RunConfig(seed=9000 + s, **config))
+            t0 = time.perf_counter()
+            track(rec)
+            secs.append(time.perf_counter() - t0)
+        print(f"  {kind:13s} median {np.median(secs):.2f} s, max {np.max(secs):.2f} s")
 
 
 def main() -> None:
