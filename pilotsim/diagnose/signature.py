@@ -293,20 +293,26 @@ class ScoreTests:
     lr_null: LRNull
 
 
+def _free_jacobian(base: ModelFit, record: DataRecord | None) -> tuple[np.ndarray, np.ndarray]:
+    """The base fit's residuals and its Jacobian on ``record`` (default: the fitted one) in the
+    parameters the fit left free: one held at a bound is not free to mimic an effect (a delay at its
+    lower bound cannot shorten further, which is what a lead does to first order)."""
+    problem = base.problem
+    r = problem.residuals(base.theta)
+    J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
+          ).jacobian(base.theta)
+    span = base.model.upper - base.model.lower
+    free = ~((base.theta <= base.model.lower + 1e-6 * span) | (base.theta >= base.model.upper - 1e-6 * span))
+    return r, J0[:, free]
+
+
 def score_tests(base: ModelFit, candidates: list[Signatures], *, seed: int = 0, draws: int = N_DRAWS,
                 return_z: bool = False, record: DataRecord | None = None) -> ScoreTests:
     """Each candidate's statistic, marginal p and family-wise adjusted p (see the module text), and
     the likelihood ratios' :class:`LRNull` drawn from the same stream after the scores' draws.
     ``record``: the one the signatures were computed on (its base-model Jacobian is projected out)."""
     problem = base.problem
-    r = problem.residuals(base.theta)
-    J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
-          ).jacobian(base.theta)
-    # a parameter held at a bound by the fit is not free to mimic an effect (a delay at its lower
-    # bound cannot shorten further, which is what a lead does to first order)
-    span = base.model.upper - base.model.lower
-    free = ~((base.theta <= base.model.lower + 1e-6 * span) | (base.theta >= base.model.upper - 1e-6 * span))
-    J0 = J0[:, free]
+    r, J0 = _free_jacobian(base, record)
     Q, _ = np.linalg.qr(J0)
     scale = float(np.sqrt(np.mean(problem.predict(base.theta) ** 2))) or 1.0
     rows: list[np.ndarray] = []
@@ -398,12 +404,8 @@ def beyond_test(base: ModelFit, general: Signatures, special: Signatures, lr: fl
     at the special effect's refit cannot see it where that refit bends the base parameters to mimic
     the general effect.) ``record``: the one the signatures were computed on, as :func:`score_tests`'s."""
     problem = base.problem
-    r = problem.residuals(base.theta)
-    J0 = (problem if record is None else Problem(record, base.model, problem.window, problem.initial)
-          ).jacobian(base.theta)
-    span = base.model.upper - base.model.lower
-    free = ~((base.theta <= base.model.lower + 1e-6 * span) | (base.theta >= base.model.upper - 1e-6 * span))
-    Q, _ = np.linalg.qr(np.column_stack([J0[:, free], special.directions.T]))
+    r, J0 = _free_jacobian(base, record)
+    Q, _ = np.linalg.qr(np.column_stack([J0, special.directions.T]))
     D = general.directions - (general.directions @ Q) @ Q.T
     scale = float(np.sqrt(np.mean(problem.predict(base.theta) ** 2))) or 1.0
     D = D[np.sqrt(np.mean(D**2, axis=1)) > MIN_NORM * scale]
