@@ -41,8 +41,8 @@ class NoiseModel:
         return len(self.ar) - 1
 
     def whiten(self, signals: np.ndarray) -> np.ndarray:
-        """A(q) applied to each column of ``signals`` (N, m), the first ``order`` samples dropped
-        (they lack their past)."""
+        """A(q) applied to ``signals`` (N,) or to each column of (N, m), the first ``order`` samples
+        dropped (they lack their past)."""
         out = lfilter(self.ar, [1.0], signals, axis=0)
         return out[self.order:]
 

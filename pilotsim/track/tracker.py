@@ -9,7 +9,6 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
-from scipy.signal import lfilter
 
 from pilotsim import defaults
 from pilotsim.effects import build_model
@@ -130,7 +129,7 @@ class Setup:
         """The pilot model's own (not the linearised) whitened mean squared error with the tracked
         parameters constant at ``values``."""
         residual = self.problem.u - self.problem.predict(self.full(values))
-        return float(np.mean(lfilter(self.noise.ar, [1.0], residual)[self.noise.order:] ** 2))
+        return float(np.mean(self.noise.whiten(residual) ** 2))
 
     def rebase(self, centre: np.ndarray) -> bool:
         """Build the basis again around ``centre`` (n,), the smoothed trajectory's mean, so that the
