@@ -10,9 +10,10 @@ on the residual's Welch spectrum floored at ``FLOOR`` of its peak, the order by 
 remnant is nearly absent (pilotsim's falls as omega^-8 above 17 rad/s) an unfloored whitening
 filter would weight those frequencies by up to 1e5 and lean on the model's smallest errors there;
 floored, the noise model is conservative above the floor and exact below it, and the filter's
-``variance`` is the floored model's (so the filter's bands are right where the information is). A(q) is short (at most ``MAX_ORDER`` samples) next to the time scales on which
-parameters change, so filtering the basis signals before multiplying them by slowly varying
-parameters changes the model by a negligible amount.
+``variance`` is the floored model's (so the filter's bands are right where the information is).
+A(q) is short (at most ``MEMORY`` s) next to the time scales on which parameters change, so
+filtering the basis signals before multiplying them by slowly varying parameters changes the model
+by a negligible amount.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from scipy.signal import lfilter, welch
 from statsmodels.tsa.stattools import levinson_durbin
 
-MAX_ORDER = 30  # samples: 0.3 s at 100 Hz
+MEMORY = 0.3  # s: the longest past the AR model uses (30 samples at 100 Hz)
 FLOOR = 1e-2  # the noise spectrum is floored at this share of its peak (as diagnose's score weighting)
 SEGMENT = 10.0  # s: Welch segments of the residual's spectrum (0.1 Hz resolution)
 
@@ -47,12 +48,14 @@ class NoiseModel:
         return out[self.order:]
 
 
-def fit_noise(residual: np.ndarray, fs: float, max_order: int = MAX_ORDER) -> NoiseModel:
-    """The AR model of ``residual`` (sampled at ``fs``) whose order (0 ... ``max_order``) has the
+def fit_noise(residual: np.ndarray, fs: float, max_order: int | None = None) -> NoiseModel:
+    """The AR model of ``residual`` (sampled at ``fs``) whose order (0 ... ``max_order``, default
+    ``MEMORY`` s of samples) has the
     smallest BIC, fitted to the residual's spectrum floored at ``FLOOR`` times its peak (module
     text): the autocovariance of that spectrum through the Levinson-Durbin recursion."""
     r = np.asarray(residual, float) - float(np.mean(residual))
     n = r.size
+    max_order = int(round(MEMORY * fs)) if max_order is None else max_order
     max_order = max(0, min(max_order, n // 10))
     nper = min(n, int(2 ** np.ceil(np.log2(SEGMENT * fs))))
     _, psd = welch(r, fs=fs, nperseg=nper)
