@@ -118,6 +118,12 @@ class Setup:
         """The model linearised again, at the trajectory ``at`` (K, n)."""
         self.lin = kalman.linearise(self.basis, self.moments, self.samples, at)
 
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tracked parameters' (lower, upper) bounds."""
+        at = [self.pm.index[n] for n in self.names]
+        return self.pm.lower[at], self.pm.upper[at]
+
     def full(self, values: np.ndarray) -> np.ndarray:
         """The model's whole parameter vector: the start fit's, with the tracked ones at ``values``."""
         full = self.pm.vector(self.fit.estimates, check_bounds=False)
@@ -138,8 +144,7 @@ class Setup:
         whole or halved up to ``HALVINGS`` times, inside the parameters' bounds (a Gauss-Newton step
         with a line search). Returns whether it moved; the linearisation is left to
         :meth:`relinearise`."""
-        lower = np.array([self.pm.lower[self.pm.index[n]] for n in self.names])
-        upper = np.array([self.pm.upper[self.pm.index[n]] for n in self.names])
+        lower, upper = self.bounds
         old = self.basis.reference
         target = np.clip(centre, lower, upper)
         now = self.whitened_cost(old)
@@ -226,8 +231,8 @@ def choose_noise(setup: Setup, max_jumps: int, progress: Progress | None = None)
     if max_jumps:  # sudden changes first, against constant parameters (pilotsim.track.jumps)
         if progress:
             progress("looking for sudden changes")
-        pm = setup.pm
-        span = np.array([pm.upper[pm.index[name]] - pm.lower[pm.index[name]] for name in setup.names])
+        lower_bound, upper_bound = setup.bounds
+        span = upper_bound - lower_bound
         limit = jumps.threshold(K - 1, n)
         for _ in range(max_jumps):
             res = setup.run(lower, choice.extra)
