@@ -214,7 +214,7 @@ def choose(candidates: Sequence[Candidate], base_cost: float, *, significant: bo
     # other's refit: significant, the data need the generalisation; else the simpler effect stays
     names = {c.effect for c in ok}
     for c in [c for c in ok if c.beyond in names and c.beyond_p is not None]:
-        drop = c.beyond if c.beyond_p is not None and c.beyond_p < alpha else c.effect
+        drop = c.beyond if c.beyond_p < alpha else c.effect
         ok = [x for x in ok if x.effect != drop]
     if not ok:
         return None, how
